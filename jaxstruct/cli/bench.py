@@ -1,4 +1,8 @@
-"""``jaxstruct bench moi|train``."""
+"""``jaxstruct bench moi|train``.
+
+Each ``jaxstruct.bench.NAME`` module defines ``add_arguments(parser)`` and ``run(args) -> int``,
+and imports JAX only inside ``run`` so that building the parser stays fast.
+"""
 
 from __future__ import annotations
 
@@ -14,11 +18,6 @@ def register(sub) -> None:
     for name, help_text in _BENCHES.items():
         p = benches.add_parser(name, help=help_text)
         p.add_argument("--json", action="store_true", help="print one JSON object")
-        p.set_defaults(handler=lambda args, name=name: _run(name, args), bench_name=name)
-        # Each benchmark module adds its own options lazily (it may import JAX).
-        p.set_defaults(_bench_parser=p)
-
-
-def _run(name: str, args) -> int:
-    module = importlib.import_module(f"jaxstruct.bench.{name}")
-    return module.run(args)
+        module = importlib.import_module(f"jaxstruct.bench.{name}")
+        module.add_arguments(p)
+        p.set_defaults(handler=module.run)
