@@ -1,0 +1,172 @@
+"""From box parameters to the force system, in JAX: everything here is differentiable in the boxes.
+
+The host (``jaxstruct.geometry``) decides *which* planes define each interface vertex; this module
+recomputes *where* they are from the boxes, so gradients reach centres, sizes and axes.
+Arrays are per shape and padded; ``jax.vmap`` adds the batch axis.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxstruct.geometry.interfaces import ContactConfig, Interfaces
+
+
+class ContactStructure(NamedTuple):
+    """Which planes make which interface vertex, padded to P parts and V vertices.
+
+    Part index P is the ground. part_mask, grounded: (P,) bool. Per vertex: mask (V,) bool;
+    part_a, part_b, owner, other, axis: (V,) int32; sign: (V,) float (normal = sign · owner's axis,
+    pointing from part_a into part_b); planes: (V, 2, 2) int32 (box, face) pairs.
+    """
+
+    part_mask: jnp.ndarray
+    grounded: jnp.ndarray
+    mask: jnp.ndarray
+    part_a: jnp.ndarray
+    part_b: jnp.ndarray
+    owner: jnp.ndarray
+    other: jnp.ndarray
+    axis: jnp.ndarray
+    sign: jnp.ndarray
+    planes: jnp.ndarray
+
+
+class ForceSystem(NamedTuple):
+    """Geometry of the equilibrium problem of one shape (P parts, V vertices, ground = index P).
+
+    vertices, normals: (V, 3); tangents: (V, 2, 3); centroids: (P, 3); weights: (P,) (volumes);
+    part_a, part_b: (V,) int; vert_mask: (V,) bool (the vertex takes part in equilibrium);
+    part_active: (P,) bool (the part has equilibrium rows: a real, grounded part).
+    """
+
+    vertices: jnp.ndarray
+    normals: jnp.ndarray
+    tangents: jnp.ndarray
+    centroids: jnp.ndarray
+    weights: jnp.ndarray
+    part_a: jnp.ndarray
+    part_b: jnp.ndarray
+    vert_mask: jnp.ndarray
+    part_active: jnp.ndarray
+
+
+def pad_structure(interfaces: Interfaces, n_parts: int, n_verts: int) -> ContactStructure:
+    """Host interfaces of a shape → padded numpy ContactStructure (ground moved to index n_parts)."""
+    p, v = interfaces.n_parts, len(interfaces.vert_iface)
+    if p > n_parts or v > n_verts:
+        raise ValueError(f"shape with {p} parts / {v} vertices does not fit a ({n_parts}, {n_verts}) bucket")
+
+    def part_index(x):
+        x = np.asarray(x)
+        return np.where(x == p, n_parts, x).astype(np.int32)
+
+    def per_vertex(x, fill=0):
+        out = np.full((n_verts,) + np.shape(x)[1:], fill, dtype=np.asarray(x).dtype)
+        out[:v] = x
+        return out
+
+    it = interfaces.vert_iface
+    planes = interfaces.vert_planes.copy()
+    planes[..., 0] = part_index(planes[..., 0])
+    return ContactStructure(
+        part_mask=per_part(np.ones(p, bool), n_parts, False),
+        grounded=per_part(interfaces.grounded, n_parts, False),
+        mask=per_vertex(np.ones(v, bool), False),
+        part_a=per_vertex(part_index(interfaces.part_a[it])),
+        part_b=per_vertex(part_index(interfaces.part_b[it])),
+        owner=per_vertex(part_index(interfaces.owner[it])),
+        other=per_vertex(part_index(interfaces.other[it])),
+        axis=per_vertex(interfaces.axis[it].astype(np.int32)),
+        sign=per_vertex(interfaces.sign[it].astype(np.float64), 1.0),
+        planes=per_vertex(planes.astype(np.int32)),
+    )
+
+
+def per_part(x: np.ndarray, n_parts: int, fill) -> np.ndarray:
+    out = np.full((n_parts,) + np.shape(x)[1:], fill, dtype=np.asarray(x).dtype)
+    out[: len(x)] = x
+    return out
+
+
+def pad_boxes(boxes: np.ndarray, n_parts: int) -> np.ndarray:
+    """Leaf boxes (p, 12) padded with unit boxes to (n_parts, 12)."""
+    unit = np.array([0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 1, 0], dtype=np.float64)
+    out = np.tile(unit, (n_parts, 1))
+    out[: len(boxes)] = boxes
+    return out
+
+
+def frames(boxes: jnp.ndarray):
+    """``(centers (N, 3), half sizes (N, 3), axes (N, 3, 3))``, ``axes[:, :, k]`` is unit axis k."""
+    x = boxes[:, 6:9] / jnp.linalg.norm(boxes[:, 6:9], axis=1, keepdims=True)
+    y = boxes[:, 9:12] - jnp.sum(boxes[:, 9:12] * x, axis=1, keepdims=True) * x
+    y = y / jnp.linalg.norm(y, axis=1, keepdims=True)
+    return boxes[:, 0:3], boxes[:, 3:6] / 2, jnp.stack([x, y, jnp.cross(x, y)], axis=2)
+
+
+def lowest_point(centers, half_sizes, axes, part_mask) -> jnp.ndarray:
+    """Lowest y over the real parts: the support of each box along −y."""
+    bottoms = centers[:, 1] - jnp.sum(half_sizes * jnp.abs(axes[:, 1, :]), axis=1)
+    return jnp.min(jnp.where(part_mask, bottoms, jnp.inf))
+
+
+def with_ground(boxes: jnp.ndarray, part_mask: jnp.ndarray, config: ContactConfig):
+    """Frames of the parts with the ground box appended at index P (twin of the host's)."""
+    centers, half, axes = frames(boxes)
+    top = lowest_point(centers, half, axes, part_mask) + config.ground_tol - config.contact_tol
+    g = config.ground_extent
+    n_real = jnp.maximum(jnp.sum(part_mask), 1)
+    mean = jnp.sum(jnp.where(part_mask[:, None], centers, 0.0), axis=0) / n_real
+    ground_center = jnp.stack([mean[0], top - g, mean[2]])
+    return (jnp.concatenate([centers, ground_center[None]]),
+            jnp.concatenate([half, jnp.full((1, 3), g, half.dtype)]),
+            jnp.concatenate([axes, jnp.eye(3, dtype=axes.dtype)[None]]))
+
+
+def _face_plane(centers, half, axes, box, face, inflate):
+    """Outward normal (..., 3) and offset (...) of face ``face = 2k + s`` of ``box``."""
+    k, s = face // 2, face % 2
+    side = 2.0 * s - 1.0
+    normal = side[..., None] * jnp.take_along_axis(axes[box], k[..., None, None], axis=2)[..., 0]
+    offset = jnp.sum(normal * centers[box], axis=-1) + jnp.take_along_axis(half[box], k[..., None], axis=-1)[..., 0]
+    return normal, offset + inflate
+
+
+def _interval(centers, half, axes, box, direction):
+    """Projection ``(lo, hi)`` of boxes (V,) on directions (V, 3)."""
+    mid = jnp.sum(centers[box] * direction, axis=-1)
+    radius = jnp.sum(half[box] * jnp.abs(jnp.einsum("vik,vi->vk", axes[box], direction)), axis=-1)
+    return mid - radius, mid + radius
+
+
+def force_system(boxes: jnp.ndarray, structure: ContactStructure,
+                 config: ContactConfig = ContactConfig()) -> ForceSystem:
+    """The force system of one shape: boxes (P, 12) and its structure → ForceSystem."""
+    centers, half, axes = with_ground(boxes, structure.part_mask, config)
+    s = structure
+    u = jnp.take_along_axis(axes[s.owner], s.axis[:, None, None], axis=2)[..., 0]  # (V, 3)
+    lo_o, hi_o = _interval(centers, half, axes, s.owner, u)
+    lo_x, hi_x = _interval(centers, half, axes, s.other, u)
+    height = (jnp.maximum(lo_o, lo_x) + jnp.minimum(hi_o, hi_x)) / 2
+
+    n1, d1 = _face_plane(centers, half, axes, s.planes[:, 0, 0], s.planes[:, 0, 1], config.contact_tol / 2)
+    n2, d2 = _face_plane(centers, half, axes, s.planes[:, 1, 0], s.planes[:, 1, 1], config.contact_tol / 2)
+    matrix = jnp.stack([u, n1, n2], axis=1)
+    # Padding vertices get the identity so the batched solve stays finite (no NaN through 0 * x).
+    matrix = jnp.where(s.mask[:, None, None], matrix, jnp.eye(3, dtype=matrix.dtype))
+    rhs = jnp.where(s.mask[:, None], jnp.stack([height, d1, d2], axis=1), 0.0)
+    vertices = jnp.linalg.solve(matrix, rhs[..., None])[..., 0]
+
+    t1 = jnp.take_along_axis(axes[s.owner], ((s.axis + 1) % 3)[:, None, None], axis=2)[..., 0]
+    t2 = jnp.take_along_axis(axes[s.owner], ((s.axis + 2) % 3)[:, None, None], axis=2)[..., 0]
+    part_active = s.part_mask & s.grounded
+    active_ext = jnp.concatenate([part_active, jnp.ones((1,), bool)])
+    vert_mask = s.mask & active_ext[s.part_a] & active_ext[s.part_b]
+    weights = jnp.where(s.part_mask, jnp.prod(boxes[:, 3:6], axis=1), 0.0)
+    return ForceSystem(vertices=vertices, normals=s.sign[:, None] * u, tangents=jnp.stack([t1, t2], axis=1),
+                       centroids=centers[:-1], weights=weights, part_a=s.part_a, part_b=s.part_b,
+                       vert_mask=vert_mask, part_active=part_active)
