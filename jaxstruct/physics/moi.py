@@ -1,0 +1,120 @@
+"""Measure of Infeasibility and Hover Penalty of one shape, as jittable, differentiable functions.
+
+``shape_physics(boxes, structure)`` is the single-shape function; ``batch_physics`` is its vmap
+over padded, bucketed batches. Units are the shape's own: weight = box volume (density 1), so the
+MOI (sum of squared tension forces) scales as volume squared.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxstruct.geometry.interfaces import ContactConfig
+from jaxstruct.physics.solver import (DualProblem, Relaxation, primal_from_dual, pyramid_generators,
+                                      dual_objective, solve_dual)
+from jaxstruct.physics.system import ContactStructure, ForceSystem, force_system
+
+
+class PhysicsConfig(NamedTuple):
+    contact: ContactConfig = ContactConfig()
+    relax: Relaxation = Relaxation()
+
+
+class PhysicsResult(NamedTuple):
+    """Per shape (a leading batch axis under vmap).
+
+    moi: () sum of squared tension forces; hover_penalty: (); residual: () norm of the
+    equilibrium residual (force units; torques divided by the length scale); relaxed_value: ()
+    the relaxed problem's optimum (tension + regularisation + penalty), whose gradient Danskin's
+    theorem gives; status: () int (0 = successful); num_steps: ();
+    compression, tension: (V,) normal force components at each vertex; friction: (V, 2).
+    """
+
+    moi: jnp.ndarray
+    hover_penalty: jnp.ndarray
+    residual: jnp.ndarray
+    relaxed_value: jnp.ndarray
+    status: jnp.ndarray
+    num_steps: jnp.ndarray
+    compression: jnp.ndarray
+    tension: jnp.ndarray
+    friction: jnp.ndarray
+
+
+def _scales(system: ForceSystem):
+    """Total weight W and length scale L of the active parts (both differentiable)."""
+    active = system.part_active
+    weight = jnp.sum(jnp.where(active, system.weights, 0.0))
+    n = jnp.maximum(jnp.sum(active), 1)
+    mean = jnp.sum(jnp.where(active[:, None], system.centroids, 0.0), axis=0) / n
+    spread = jnp.sum(jnp.where(active, jnp.sum((system.centroids - mean) ** 2, axis=1), 0.0)) / n
+    size = jnp.sum(jnp.where(active, jnp.cbrt(jnp.maximum(system.weights, 1e-30)), 0.0)) / n
+    return jnp.maximum(weight, 1e-30), jnp.sqrt(spread + size**2)
+
+
+def dual_problem(system: ForceSystem, relax: Relaxation) -> tuple[DualProblem, jnp.ndarray, jnp.ndarray]:
+    """The normalised dual of a force system, with its weight and length scales."""
+    weight, length = _scales(system)
+    centroids_ext = jnp.concatenate([system.centroids, jnp.zeros((1, 3), system.centroids.dtype)])
+    n_parts = system.centroids.shape[0]
+
+    def arm(part):
+        r = (system.vertices - centroids_ext[part]) / length
+        return jnp.where((part < n_parts)[:, None], r, 0.0)
+
+    q_inv = jnp.array([1 / relax.regularization] * 4 + [0.5], system.vertices.dtype)
+    curvature = jnp.where(system.vert_mask[:, None], q_inv[None, :], 0.0)
+    gravity_force = jnp.where(system.part_active, -system.weights / weight, 0.0)
+    gravity = jnp.zeros((n_parts, 6), system.vertices.dtype).at[:, 1].set(gravity_force)
+    problem = DualProblem(generators=pyramid_generators(system.normals, system.tangents, relax.alpha),
+                          arm_a=arm(system.part_a), arm_b=arm(system.part_b),
+                          part_a=system.part_a, part_b=system.part_b, curvature=curvature,
+                          gravity=gravity, penalty=jnp.asarray(relax.penalty, system.vertices.dtype))
+    return problem, weight, length
+
+
+def hover_penalty(centroids: jnp.ndarray, part_mask: jnp.ndarray, grounded: jnp.ndarray) -> jnp.ndarray:
+    """Sum over real, ungrounded parts of the distance from its centroid to the nearest grounded
+    part's centroid (Koch et al. 2021). centroids (P, 3), masks (P,) → ()."""
+    diff = centroids[:, None, :] - centroids[None, :, :]
+    # sqrt of a clamped square: finite gradient also where two centroids coincide
+    dist = jnp.sqrt(jnp.maximum(jnp.sum(diff**2, axis=-1), 1e-30))
+    to_grounded = jnp.where((grounded & part_mask)[None, :], dist, jnp.inf)
+    nearest = jnp.min(to_grounded, axis=1)
+    hovering = part_mask & ~grounded
+    return jnp.sum(jnp.where(hovering & jnp.isfinite(nearest), nearest, 0.0))
+
+
+def shape_physics(boxes: jnp.ndarray, structure: ContactStructure,
+                  config: PhysicsConfig = PhysicsConfig()) -> PhysicsResult:
+    """MOI, Hover Penalty and the force solution of one shape: boxes (P, 12) → PhysicsResult."""
+    system = force_system(boxes, structure, config.contact)
+    problem, weight, _ = dual_problem(system, config.relax)
+    solution = solve_dual(problem, config.relax)
+    lam = solution.multipliers
+    x = primal_from_dual(lam, problem) * weight  # back to force units
+    tension = x[:, 4]
+    compression = jnp.sum(x[:, :4], axis=1)
+    alpha = config.relax.alpha
+    friction = alpha * jnp.stack([x[:, 0] + x[:, 1] - x[:, 2] - x[:, 3],
+                                  x[:, 0] - x[:, 1] + x[:, 2] - x[:, 3]], axis=1)
+    residual = weight * jnp.sqrt(jnp.sum((lam / problem.penalty) ** 2))
+    relaxed = -dual_objective(lam, problem) * weight**2
+    centroids = boxes[:, 0:3]
+    return PhysicsResult(moi=jnp.sum(tension**2), hover_penalty=hover_penalty(centroids, structure.part_mask, structure.grounded),
+                         residual=residual, relaxed_value=relaxed, status=solution.status,
+                         num_steps=solution.num_steps, compression=compression, tension=tension,
+                         friction=friction)
+
+
+def physics_loss(boxes: jnp.ndarray, structure: ContactStructure,
+                 config: PhysicsConfig = PhysicsConfig()) -> jnp.ndarray:
+    """MOI + Hover Penalty of one shape, the quantity ``moi --grad`` differentiates."""
+    result = shape_physics(boxes, structure, config)
+    return result.moi + result.hover_penalty
+
+
+batch_physics = jax.vmap(shape_physics, in_axes=(0, 0, None))

@@ -1,0 +1,285 @@
+"""The relaxed Measure of Infeasibility as a dual root find (semismooth Newton, optimistix).
+
+Primal (normalised units: forces / total weight W, lever arms / length scale L). At each
+interface vertex the force on part_b (the opposite on part_a) is::
+
+    F = sum_j beta_j (n + alpha (±t1 ± t2)) - s n,     beta_j >= 0, s >= 0
+
+the four rays span exactly Whiting's friction pyramid ``|f_t1|, |f_t2| <= alpha * compression``
+with compression ``c = sum_j beta_j`` and tension ``s``. With x = (beta, s) per vertex, A the map to
+part wrenches (force; torque about the centroid, r × F), w the gravity wrenches::
+
+    min_x>=0  sum s^2 + (eps/2) |beta|^2 + (rho/2) |A x + w|^2
+
+``eps`` makes the solution unique, ``rho`` penalises the equilibrium residual (so the problem is
+always finite, even when equilibrium is impossible). Its dual is unconstrained, strongly concave
+and piecewise quadratic in the 6 P multipliers lambda; we minimise its negative::
+
+    phi(lambda) = -lambda.w + |lambda|^2 / (2 rho) + sum_j relu(-a_j.lambda)^2 / (2 q_j)
+
+(q = eps for beta, 2 for s), whose root of grad phi gives x_j = relu(-a_j.lambda) / q_j and the
+residual A x + w = lambda / rho. Semismooth Newton with an exact line search solves it in a few
+tens of steps; ``optimistix.ImplicitAdjoint`` differentiates lambda* by the implicit function
+theorem.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+
+N_GENERATORS = 5  # four friction-pyramid rays, then tension
+
+
+class Relaxation(NamedTuple):
+    """Solver settings (normalised units). The defaults are for float64."""
+
+    alpha: float = 0.7  # friction coefficient
+    penalty: float = 1e6  # rho, on the normalised equilibrium residual
+    regularization: float = 1e-6  # eps, on the friction-ray coefficients
+    grad_tol: float = 1e-9  # stop when |grad phi|_inf (a force / total weight) is below this
+    stall_decrement: float = 1e-24  # or when the Newton decrement is at rounding level
+    max_steps: int = 100
+    bisections: int = 60  # exact line search
+
+
+class DualProblem(NamedTuple):
+    """One shape's dual (P parts, V vertices); everything normalised.
+
+    generators: (V, 5, 3) force directions on part_b; arm_a, arm_b: (V, 3) lever arms / L (zero
+    at the ground); part_a, part_b: (V,) int, P = ground; curvature: (V, 5) 1 / q_j, zero for
+    inactive vertices; gravity: (P, 6) gravity wrench / W (zero for inactive parts);
+    penalty: () rho.
+    """
+
+    generators: jnp.ndarray
+    arm_a: jnp.ndarray
+    arm_b: jnp.ndarray
+    part_a: jnp.ndarray
+    part_b: jnp.ndarray
+    curvature: jnp.ndarray
+    gravity: jnp.ndarray
+    penalty: jnp.ndarray
+
+
+def pyramid_generators(normals, tangents, alpha: float) -> jnp.ndarray:
+    """Force directions (V, 5, 3): n + alpha (±t1 ± t2) for the 4 rays, then -n for tension."""
+    t1, t2 = tangents[:, 0], tangents[:, 1]
+    rays = [normals + alpha * (s1 * t1 + s2 * t2) for s1 in (1.0, -1.0) for s2 in (1.0, -1.0)]
+    return jnp.stack(rays + [-normals], axis=1)
+
+
+def _with_ground_row(lam):
+    return jnp.concatenate([lam, jnp.zeros((1, 6), lam.dtype)])
+
+
+def _side_velocity(lam_ext, part, arm):
+    """J^T lambda for one side of each vertex: lambda_F + lambda_tau × r, (V, 3)."""
+    return lam_ext[part, :3] + jnp.cross(lam_ext[part, 3:], arm)
+
+
+def generator_slack(lam: jnp.ndarray, problem: DualProblem) -> jnp.ndarray:
+    """m_j = -a_j . lambda for every generator, (V, 5); the generator is active where m_j > 0."""
+    lam_ext = _with_ground_row(lam)
+    rel = _side_velocity(lam_ext, problem.part_b, problem.arm_b) - _side_velocity(lam_ext, problem.part_a, problem.arm_a)
+    return -jnp.einsum("vjk,vk->vj", problem.generators, rel)
+
+
+def smoothed_relu(y: jnp.ndarray, mu: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``(r, dr/dy)`` with r = (y + sqrt(y^2 + 4 mu^2)) / 2, the central-path point of
+    ``r >= 0, r - y >= 0, r (r - y) = mu^2``; exactly ``relu`` (derivative: step, 1 at 0) for mu = 0."""
+    smooth = mu > 0
+    root = jnp.sqrt(jnp.where(smooth, y**2 + 4 * mu**2, 1.0))  # no sqrt(0): its gradient is inf
+    value = jnp.where(smooth, (y + root) / 2, jax.nn.relu(y))
+    slope = jnp.where(smooth, 0.5 * (1 + y / root), (y >= 0).astype(y.dtype))
+    return value, slope
+
+
+def primal_from_dual(lam: jnp.ndarray, problem: DualProblem, mu=0.0) -> jnp.ndarray:
+    """Generator coefficients x = (beta_1..4, s), (V, 5); mu > 0 gives the smoothed ones."""
+    value, _ = smoothed_relu(problem.curvature * generator_slack(lam, problem), jnp.asarray(mu))
+    return jnp.where(problem.curvature > 0, value, 0.0)
+
+
+def contact_wrenches(x: jnp.ndarray, problem: DualProblem) -> jnp.ndarray:
+    """A x: the wrench (force; torque / L) the contact forces x (V, 5) put on each part, (P, 6)."""
+    n_parts = problem.gravity.shape[0]
+    force = jnp.einsum("vj,vjk->vk", x, problem.generators)  # on part_b
+    on_b = jnp.concatenate([force, jnp.cross(problem.arm_b, force)], axis=1)
+    on_a = -jnp.concatenate([force, jnp.cross(problem.arm_a, force)], axis=1)
+    total = (jax.ops.segment_sum(on_b, problem.part_b, n_parts + 1)
+             + jax.ops.segment_sum(on_a, problem.part_a, n_parts + 1))
+    return total[:n_parts]
+
+
+def dual_objective(lam: jnp.ndarray, problem: DualProblem) -> jnp.ndarray:
+    """phi(lambda), the negated dual function (convex)."""
+    slack = jax.nn.relu(generator_slack(lam, problem))
+    return (-jnp.sum(lam * problem.gravity) + jnp.sum(lam**2) / (2 * problem.penalty)
+            + 0.5 * jnp.sum(problem.curvature * slack**2))
+
+
+def dual_gradient(lam: jnp.ndarray, problem: DualProblem, mu=0.0) -> jnp.ndarray:
+    """grad phi = lambda / rho - (A x(lambda) + w), (P, 6); smoothed for mu > 0."""
+    x = primal_from_dual(lam, problem, mu)
+    return lam / problem.penalty - contact_wrenches(x, problem) - problem.gravity
+
+
+def _cross_matrix(r):
+    zero = jnp.zeros_like(r[..., 0])
+    return jnp.stack([jnp.stack([zero, -r[..., 2], r[..., 1]], -1),
+                      jnp.stack([r[..., 2], zero, -r[..., 0]], -1),
+                      jnp.stack([-r[..., 1], r[..., 0], zero], -1)], -2)
+
+
+def dual_hessian(lam: jnp.ndarray, problem: DualProblem, mu=0.0) -> jnp.ndarray:
+    """Generalised Hessian of phi, (6P, 6P): I / rho + sum over active generators a a^T / q
+    (for mu > 0 every generator, weighted by the smoothed relu's slope).
+
+    Assembled from 6x6 blocks per vertex with scatter-adds (jraph style), never from a dense A.
+    """
+    n_parts = problem.gravity.shape[0]
+    _, slope = smoothed_relu(problem.curvature * generator_slack(lam, problem), jnp.asarray(mu))
+    active = problem.curvature * slope
+    m = jnp.einsum("vj,vjk,vjl->vkl", active, problem.generators, problem.generators)  # (V, 3, 3)
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=lam.dtype), m.shape)
+    jac_b = jnp.concatenate([eye, _cross_matrix(problem.arm_b)], axis=1)  # (V, 6, 3)
+    jac_a = -jnp.concatenate([eye, _cross_matrix(problem.arm_a)], axis=1)
+    blocks = jnp.zeros((n_parts + 1, n_parts + 1, 6, 6), lam.dtype)
+    for rows, jr in ((problem.part_a, jac_a), (problem.part_b, jac_b)):
+        for cols, jc in ((problem.part_a, jac_a), (problem.part_b, jac_b)):
+            blocks = blocks.at[rows, cols].add(jnp.einsum("vik,vkl,vjl->vij", jr, m, jc))
+    hess = blocks[:n_parts, :n_parts].transpose(0, 2, 1, 3).reshape(6 * n_parts, 6 * n_parts)
+    return hess + jnp.eye(6 * n_parts, dtype=lam.dtype) / problem.penalty
+
+
+def newton_direction(lam: jnp.ndarray, grad: jnp.ndarray, problem: DualProblem, mu=0.0) -> jnp.ndarray:
+    """-H^{-1} grad by a Jacobi-scaled Cholesky solve, (P, 6)."""
+    hess = dual_hessian(lam, problem, mu)
+    scale = jax.lax.rsqrt(jnp.diagonal(hess))
+    factor = jax.scipy.linalg.cho_factor(hess * scale[:, None] * scale[None, :], lower=True)
+    step = jax.scipy.linalg.cho_solve(factor, -grad.reshape(-1) * scale) * scale
+    return step.reshape(lam.shape)
+
+
+class _NewtonState(eqx.Module):
+    mu: jnp.ndarray  # smoothing of the current step; 0 once on the exact problem
+    grad_norm: jnp.ndarray  # of the exact gradient
+    decrement: jnp.ndarray
+    step_length: jnp.ndarray
+
+
+def exact_line_search(lam, direction, problem: DualProblem, bisections: int, mu=0.0) -> jnp.ndarray:
+    """argmin over t in [0, 2] of phi(lam + t direction), by bisection on its derivative.
+
+    phi is convex and piecewise quadratic along the line, and the slacks are linear in lambda,
+    so each derivative costs O(V) and needs no scatter. An Armijo search stalls here: the active
+    set changes within the step and the curvatures differ by 1 / eps.
+    """
+    m0 = generator_slack(lam, problem)
+    dm = generator_slack(direction, problem)
+    lin = jnp.sum(direction * lam) / problem.penalty - jnp.sum(direction * problem.gravity)
+    quad = jnp.sum(direction**2) / problem.penalty
+
+    mu = jnp.asarray(mu)
+
+    def derivative(t):
+        x, _ = smoothed_relu(problem.curvature * (m0 + t * dm), mu)
+        return lin + t * quad + jnp.sum(jnp.where(problem.curvature > 0, x, 0.0) * dm)
+
+    def halve(_, bounds):
+        lo, hi = bounds
+        mid = (lo + hi) / 2
+        up = derivative(mid) > 0
+        return jnp.where(up, lo, mid), jnp.where(up, mid, hi)
+
+    zero = jnp.zeros((), lam.dtype)
+    lo, hi = jax.lax.fori_loop(0, bisections, halve, (zero, zero + 2))
+    return (lo + hi) / 2
+
+
+class SemismoothNewton(optx.AbstractRootFinder):
+    """Smoothing then semismooth Newton for grad phi = 0, with an exact line search on phi.
+
+    ``args`` is the ``DualProblem``; ``fn`` is ``dual_gradient`` (used by the implicit adjoint).
+    Plain semismooth Newton from lambda = 0 adds one active generator per step (each new one
+    brings a curvature 1 / eps that stops the line search at its kink). So the first steps follow
+    the central path of the complementarity (relu smoothed by ``mu``, divided by ``mu_factor``
+    whenever the smoothed gradient is below ``mu``); below ``mu_min`` the steps are exact
+    semismooth Newton steps, which end in a step or two once the active set is right.
+    Stops when mu = 0 and |grad phi|_inf < atol, or when the Newton decrement is at rounding level.
+    """
+
+    rtol: float
+    atol: float
+    norm: Callable = optx.max_norm
+    bisections: int = 60
+    stall_decrement: float = 1e-24
+    mu_start: float = 1e-3
+    mu_factor: float = 100.0
+    mu_min: float = 1e-12
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        inf = jnp.array(jnp.inf, y.dtype)
+        return _NewtonState(mu=jnp.array(self.mu_start, y.dtype), grad_norm=inf, decrement=inf,
+                            step_length=inf)
+
+    def step(self, fn, y, args, options, state, tags):
+        problem: DualProblem = args
+        mu = state.mu
+        grad = dual_gradient(y, problem, mu)
+        direction = newton_direction(y, grad, problem, mu)
+        t = exact_line_search(y, direction, problem, self.bisections, mu)
+        new_y = y + t * direction
+        # the gradient's rounding floor is about 1e-10 here (eps times the 1 / eps curvature)
+        close = self.norm(dual_gradient(new_y, problem, mu)) < jnp.maximum(mu, self.atol)
+        next_mu = jnp.where(close, mu / self.mu_factor, mu)
+        next_mu = jnp.where(next_mu < self.mu_min, 0.0, next_mu)
+        new_state = _NewtonState(mu=next_mu, grad_norm=self.norm(dual_gradient(new_y, problem)),
+                                 decrement=jnp.where(mu > 0, jnp.inf, -jnp.sum(grad * direction)),
+                                 step_length=t)
+        return new_y, new_state, None
+
+    def terminate(self, fn, y, args, options, state, tags):
+        converged = state.grad_norm < self.atol
+        # Newton decrement at rounding level: no further progress is possible in this precision.
+        stalled = state.decrement < self.stall_decrement
+        return (state.mu == 0) & (converged | stalled), optx.RESULTS.successful
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        return y, aux, {}
+
+
+class DualSolution(NamedTuple):
+    multipliers: jnp.ndarray  # (P, 6)
+    num_steps: jnp.ndarray  # ()
+    status: jnp.ndarray  # () int: optimistix RESULTS index, 0 = successful
+
+
+def solve_dual(problem: DualProblem, relax: Relaxation = Relaxation()) -> DualSolution:
+    """Root of grad phi; differentiable in ``problem`` by implicit differentiation."""
+    solver = SemismoothNewton(rtol=0.0, atol=relax.grad_tol, bisections=relax.bisections,
+                              stall_decrement=relax.stall_decrement)
+    tags = frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag})
+    lam0 = jnp.zeros_like(problem.gravity)
+    sol = optx.root_find(dual_gradient, solver, lam0, args=problem, max_steps=relax.max_steps,
+                         throw=False, tags=tags, adjoint=optx.ImplicitAdjoint(linear_solver=lx.Cholesky()))
+    return DualSolution(sol.value, sol.stats["num_steps"], status_index(sol.result))
+
+
+def status_index(result: Any) -> jnp.ndarray:
+    return jnp.asarray(result._value)
+
+
+def status_message(index: int) -> str:
+    """A short name for a status index ('successful', 'max_steps_reached', ...)."""
+    for name in dir(optx.RESULTS):
+        item = getattr(optx.RESULTS, name)
+        if isinstance(item, type(optx.RESULTS.successful)) and int(item._value) == int(index):
+            return name
+    return f"status {int(index)}"
