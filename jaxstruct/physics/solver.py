@@ -277,9 +277,8 @@ def status_index(result: Any) -> jnp.ndarray:
 
 
 def status_message(index: int) -> str:
-    """A short name for a status index ('successful', 'max_steps_reached', ...)."""
-    for name in dir(optx.RESULTS):
-        item = getattr(optx.RESULTS, name)
-        if isinstance(item, type(optx.RESULTS.successful)) and int(item._value) == int(index):
+    """The name of a status index: 'successful', 'max_steps_reached', 'nonlinear_divergence', ..."""
+    for name, item in optx.RESULTS._name_to_item.items():
+        if int(item._value) == int(index):
             return name
     return f"status {int(index)}"

@@ -1,0 +1,107 @@
+"""Host → device: interfaces for many shapes, padded into size buckets, scored by one jitted
+function per bucket (and per config).
+
+    scores = score_shapes([leaf_boxes(shape) for shape in shapes], with_grad=True)
+
+Bucket sizes are powers of two (parts ≥ 8, vertices ≥ 8 per part), so a training loop or a
+benchmark compiles each bucket once.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxstruct.geometry.interfaces import Interfaces, compute_interfaces
+from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, shape_physics
+from jaxstruct.physics.system import ContactStructure, pad_boxes, pad_structure
+
+
+class ShapeScore(NamedTuple):
+    """Host-side result for one shape with P leaves (numpy / Python values)."""
+
+    moi: float
+    hover_penalty: float
+    residual: float
+    relaxed_value: float
+    status: int
+    num_steps: int
+    grounded: np.ndarray  # (P,) bool
+    interfaces: Interfaces
+    compression: np.ndarray  # (V,) per interface vertex, in interfaces.vertices order
+    tension: np.ndarray  # (V,)
+    grad: np.ndarray | None  # (P, 12): d(moi + hover_penalty) / d(leaf box)
+
+
+class Bucket(NamedTuple):
+    n_parts: int
+    n_verts: int
+
+
+def bucket_for(n_parts: int, n_verts: int) -> Bucket:
+    parts = max(8, 1 << max(n_parts - 1, 0).bit_length())
+    verts = max(8 * parts, 1 << max(n_verts - 1, 0).bit_length())
+    return Bucket(parts, verts)
+
+
+def stack_padded(boxes_list: list[np.ndarray], interfaces: list[Interfaces], bucket: Bucket):
+    """Padded device arrays for shapes of one bucket: boxes (B, P, 12) and a ContactStructure
+    with a leading batch axis."""
+    boxes = np.stack([pad_boxes(b, bucket.n_parts) for b in boxes_list])
+    structures = [pad_structure(f, bucket.n_parts, bucket.n_verts) for f in interfaces]
+    structure = ContactStructure(*(np.stack(field) for field in zip(*structures)))
+    return jnp.asarray(boxes), jax.tree.map(jnp.asarray, structure)
+
+
+@functools.cache
+def compiled_physics(config: PhysicsConfig, with_grad: bool):
+    """One jitted, vmapped function per (config, with_grad); jit caches one compile per bucket."""
+    if not with_grad:
+        return jax.jit(jax.vmap(lambda b, s: shape_physics(b, s, config)))
+
+    def loss_with_result(boxes, structure):
+        result = shape_physics(boxes, structure, config)
+        return result.moi + result.hover_penalty, result
+
+    value_and_grad = jax.vmap(jax.value_and_grad(loss_with_result, has_aux=True))
+    return jax.jit(lambda b, s: (lambda out: (out[0][1], out[1]))(value_and_grad(b, s)))
+
+
+def group_by_bucket(interfaces: list[Interfaces]) -> dict[Bucket, list[int]]:
+    groups: dict[Bucket, list[int]] = {}
+    for i, f in enumerate(interfaces):
+        groups.setdefault(bucket_for(f.n_parts, len(f.vert_iface)), []).append(i)
+    return groups
+
+
+def score_shapes(boxes_list: list[np.ndarray], config: PhysicsConfig = PhysicsConfig(),
+                 with_grad: bool = False) -> list[ShapeScore]:
+    """MOI, Hover Penalty (and gradients) of many shapes, each given as leaf boxes (P_i, 12)."""
+    boxes_list = [np.asarray(b, dtype=np.float64).reshape(-1, 12) for b in boxes_list]
+    interfaces = [compute_interfaces(b, config.contact) for b in boxes_list]
+    scores: list[ShapeScore | None] = [None] * len(boxes_list)
+    fn = compiled_physics(config, with_grad)
+    for bucket, members in group_by_bucket(interfaces).items():
+        boxes, structure = stack_padded([boxes_list[i] for i in members],
+                                        [interfaces[i] for i in members], bucket)
+        out = fn(boxes, structure)
+        result, grads = out if with_grad else (out, None)
+        result = jax.tree.map(np.asarray, result)
+        for row, i in enumerate(members):
+            scores[i] = _score(result, row, interfaces[i], None if grads is None else np.asarray(grads[row]))
+    return scores
+
+
+def _score(result: PhysicsResult, row: int, interfaces: Interfaces, grad) -> ShapeScore:
+    n_parts, n_verts = interfaces.n_parts, len(interfaces.vert_iface)
+    return ShapeScore(moi=float(result.moi[row]), hover_penalty=float(result.hover_penalty[row]),
+                      residual=float(result.residual[row]), relaxed_value=float(result.relaxed_value[row]),
+                      status=int(result.status[row]), num_steps=int(result.num_steps[row]),
+                      grounded=interfaces.grounded.copy(), interfaces=interfaces,
+                      compression=result.compression[row, :n_verts],
+                      tension=result.tension[row, :n_verts],
+                      grad=None if grad is None else grad[:n_parts])

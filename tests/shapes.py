@@ -1,0 +1,44 @@
+"""Hand-built box sets for analytic physics tests (leaf boxes, shape (P, 12))."""
+
+import numpy as np
+
+from jaxstruct.shape import make_box
+
+
+def rot_z(theta: float) -> tuple[np.ndarray, np.ndarray]:
+    """x and y axes of a box rotated by theta about z (tilting its y axis towards +x)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([c, -s, 0.0]), np.array([s, c, 0.0])
+
+
+def block_on_ground(size=(1.0, 1.0, 1.0)) -> np.ndarray:
+    return np.stack([make_box((0, size[1] / 2, 0), size)])
+
+
+def slab_on_legs(pen=0.01) -> np.ndarray:
+    legs = [make_box((x, 0.5, z), (0.1, 1.0, 0.1)) for x in (-0.45, 0.45) for z in (-0.45, 0.45)]
+    slab = make_box((0, 1.0 + 0.05 - pen, 0), (1.0, 0.1, 1.0))
+    return np.stack(legs + [slab])
+
+
+def overhang(offset: float, pen=0.005) -> np.ndarray:
+    """A unit cube on a unit cube, shifted by ``offset`` along x; tips past offset = 0.5."""
+    bottom = make_box((0, 0.5, 0), (1, 1, 1))
+    top = make_box((offset, 1.5 - pen, 0), (1, 1, 1))
+    return np.stack([bottom, top])
+
+
+def plank_against_wall(theta: float, length=2.0, thick=0.1, depth=0.5, pen=0.003) -> np.ndarray:
+    """A plank leaning at ``theta`` from vertical, its foot on the ground, its top corner
+    pressed ``pen`` into a heavy wall on its right."""
+    x_axis, y_axis = rot_z(theta)
+    cy = length / 2 * np.cos(theta) + thick / 2 * np.sin(theta)
+    plank = make_box((0, cy, 0), (thick, length, depth), x_axis, y_axis)
+    wall_face = length / 2 * np.sin(theta) + thick / 2 * np.cos(theta) - pen
+    wall = make_box((wall_face + 0.5, 1.5, 0), (1.0, 3.0, 2.0))
+    return np.stack([plank, wall])
+
+
+def floating_block(height=2.0) -> np.ndarray:
+    """A unit cube on the ground and a 0.5 cube whose centre is ``height`` above the first's."""
+    return np.stack([make_box((0, 0.5, 0), (1, 1, 1)), make_box((0, 0.5 + height, 0), (0.5, 0.5, 0.5))])

@@ -1,0 +1,227 @@
+"""Physics core: analytic cases, invariances, gradients against finite differences."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces
+from jaxstruct.io import load_shape
+from jaxstruct.physics.moi import PhysicsConfig, dual_problem, shape_physics
+from jaxstruct.physics.pipeline import bucket_for, score_shapes, stack_padded
+from jaxstruct.physics.solver import (Relaxation, dual_gradient, dual_hessian, dual_objective,
+                                      primal_from_dual, solve_dual)
+from jaxstruct.physics.system import force_system, pad_boxes, pad_structure
+from jaxstruct.shape import leaf_boxes
+from shapes import block_on_ground, floating_block, overhang, plank_against_wall, slab_on_legs
+
+CHAIR = "tests/data/partnet_chair_example.json"
+CONFIG = PhysicsConfig()
+
+
+@pytest.fixture(scope="module")
+def chair_boxes():
+    return leaf_boxes(load_shape(CHAIR))
+
+
+def short_leg(boxes, lift=0.05):
+    """The real chair with its first leg lifted off the ground: it hangs from the seat."""
+    out = boxes.copy()
+    out[2, 1] += lift
+    return out
+
+
+# One compiled single-shape function (bucket 8 parts / 64 vertices) for gradient checks.
+@jax.jit
+def _physics_fixed(boxes, structure):
+    return shape_physics(boxes, structure, CONFIG)
+
+
+def padded(boxes):
+    interfaces = compute_interfaces(boxes, CONFIG.contact)
+    bucket = bucket_for(interfaces.n_parts, len(interfaces.vert_iface))
+    assert bucket.n_parts == 8
+    structure = jax.tree.map(jnp.asarray, pad_structure(interfaces, bucket.n_parts, bucket.n_verts))
+    return jnp.asarray(pad_boxes(boxes, bucket.n_parts)), structure
+
+
+# --- analytic cases --------------------------------------------------------------------------
+
+def test_box_on_ground_and_slab_on_legs_are_feasible():
+    ground, slab = score_shapes([block_on_ground(), slab_on_legs()])
+    for score in (ground, slab):
+        assert score.status == 0
+        assert score.moi < 1e-12
+        assert score.hover_penalty == 0.0
+        assert score.grounded.all()
+    # the ground carries the box's whole weight (volume 1)
+    assert np.isclose(ground.compression.sum(), 1.0, rtol=1e-6)
+    assert slab.interfaces.n_interfaces == 8  # four legs on the slab, four on the ground
+
+
+def test_overhang_is_free_before_the_edge_and_grows_after_it():
+    offsets = [0.2, 0.4, 0.48, 0.55, 0.6, 0.7, 0.8]
+    mois = [s.moi for s in score_shapes([overhang(d) for d in offsets])]
+    assert max(mois[:3]) < 1e-12
+    assert mois[3] > 1e-4
+    assert all(b > 1.5 * a for a, b in zip(mois[3:], mois[4:]))
+
+
+def test_plank_against_wall_friction_limit():
+    steep, flat = score_shapes([plank_against_wall(np.radians(30)), plank_against_wall(np.radians(80))])
+    assert steep.interfaces.n_interfaces == 3  # plank-ground, plank-wall, wall-ground
+    assert steep.moi < 1e-10
+    assert flat.moi > 1e-6
+    # with no friction even the steep plank slides
+    frictionless = PhysicsConfig(relax=Relaxation(alpha=0.0))
+    (slippery,) = score_shapes([plank_against_wall(np.radians(30))], frictionless)
+    assert slippery.moi > 1e-6
+
+
+def test_floating_block_hover_distance_is_exact():
+    (score,) = score_shapes([floating_block(height=2.0)])
+    assert list(score.grounded) == [True, False]
+    assert score.hover_penalty == pytest.approx(2.0, abs=1e-12)
+    # a hovering part takes no part in the equilibrium: the grounded one alone is feasible
+    assert score.moi < 1e-12
+
+
+def test_hover_penalty_uses_nearest_grounded_part():
+    boxes = np.concatenate([slab_on_legs(), floating_block(height=3.0)[1:]])
+    (score,) = score_shapes([boxes])
+    centres = boxes[:, :3]
+    expected = np.min(np.linalg.norm(centres[:5] - centres[5], axis=1))
+    assert score.hover_penalty == pytest.approx(expected, rel=1e-12)
+
+
+def test_real_partnet_chair_is_feasible(chair_boxes):
+    (score,) = score_shapes([chair_boxes])
+    assert score.status == 0
+    assert score.moi < 1e-6
+    assert score.grounded.all()
+    assert score.hover_penalty == 0.0
+    assert score.interfaces.n_interfaces == 9  # back-seat, 4 legs-seat, 4 legs-ground
+
+
+def test_short_leg_needs_tension(chair_boxes):
+    (score,) = score_shapes([short_leg(chair_boxes)])
+    assert score.grounded.all()  # the leg hangs from the seat
+    assert score.moi > 1e-5
+    assert score.tension.max() > 0
+
+
+# --- host/JAX consistency, invariance, determinism ------------------------------------------
+
+def test_jax_vertices_match_host_interfaces(chair_boxes):
+    for boxes in (chair_boxes, plank_against_wall(np.radians(40)), slab_on_legs()):
+        interfaces = compute_interfaces(boxes)
+        b, s = padded(boxes)
+        system = force_system(b, s, CONFIG.contact)
+        v = len(interfaces.vert_iface)
+        np.testing.assert_allclose(np.asarray(system.vertices)[:v], interfaces.vertices, atol=1e-12)
+
+
+def test_order_invariance_and_determinism(chair_boxes):
+    boxes = short_leg(chair_boxes)
+    perm = np.random.default_rng(0).permutation(len(boxes))
+    a, b, a_again = score_shapes([boxes, boxes[perm], boxes], with_grad=True)
+    assert a.moi == a_again.moi and np.array_equal(a.grad, a_again.grad)  # bitwise repeatable
+    assert b.moi == pytest.approx(a.moi, rel=1e-9)
+    assert b.hover_penalty == pytest.approx(a.hover_penalty, abs=1e-12)
+    np.testing.assert_array_equal(b.grounded, a.grounded[perm])
+    np.testing.assert_allclose(b.grad, a.grad[perm], rtol=1e-6, atol=1e-9 * np.abs(a.grad).max())
+
+
+# --- solver internals ------------------------------------------------------------------------
+
+def _problem(boxes):
+    b, s = padded(boxes)
+    problem, _, _ = dual_problem(force_system(b, s, CONFIG.contact), CONFIG.relax)
+    return problem
+
+
+def test_gradient_and_hessian_match_autodiff(chair_boxes):
+    problem = _problem(short_leg(chair_boxes))
+    lam = 1e-7 * jax.random.normal(jax.random.PRNGKey(0), problem.gravity.shape)
+    np.testing.assert_allclose(dual_gradient(lam, problem), jax.grad(dual_objective)(lam, problem),
+                               rtol=1e-8, atol=1e-12)
+    hess = jax.hessian(lambda x: dual_objective(x.reshape(lam.shape), problem))(lam.reshape(-1))
+    np.testing.assert_allclose(dual_hessian(lam, problem), hess, rtol=1e-8, atol=1e-6)
+
+
+def test_relaxed_equilibrium_residual_is_lambda_over_rho(chair_boxes):
+    problem = _problem(short_leg(chair_boxes))
+    solution = solve_dual(problem, CONFIG.relax)
+    assert int(solution.status) == 0
+    from jaxstruct.physics.solver import contact_wrenches
+    lam = solution.multipliers
+    residual = contact_wrenches(primal_from_dual(lam, problem), problem) + problem.gravity
+    np.testing.assert_allclose(residual, lam / problem.penalty, atol=1e-9)
+
+
+# --- gradients -------------------------------------------------------------------------------
+
+def _central_difference(fn, boxes, rows, h=1e-6):
+    out = np.zeros((len(rows), 12))
+    for r_i, r in enumerate(rows):
+        for k in range(12):
+            plus, minus = boxes.copy(), boxes.copy()
+            plus[r, k] += h
+            minus[r, k] -= h
+            out[r_i, k] = (fn(plus) - fn(minus)) / (2 * h)
+    return out
+
+
+def _loss_fixed(structure):
+    return lambda boxes: float(sum(_physics_fixed(jnp.asarray(pad_boxes(boxes, 8)), structure)[:2]))
+
+
+@pytest.mark.parametrize("case", ["short_leg", "overhang"])
+def test_gradient_matches_finite_differences_with_fixed_interfaces(chair_boxes, case):
+    boxes = short_leg(chair_boxes) if case == "short_leg" else overhang(0.7)
+    b, structure = padded(boxes)
+    grad = np.asarray(jax.grad(lambda x: sum(shape_physics(x, structure, CONFIG)[:2]))(b))[: len(boxes)]
+    rows = list(range(len(boxes)))[:3]
+    fd = _central_difference(_loss_fixed(structure), boxes, rows)
+    scale = np.abs(grad).max()
+    np.testing.assert_allclose(grad[rows], fd, rtol=2e-4, atol=2e-4 * scale)
+
+
+def test_gradient_matches_finite_differences_through_the_whole_pipeline(chair_boxes):
+    boxes = short_leg(chair_boxes)
+    (score,) = score_shapes([boxes], with_grad=True)
+
+    def loss(x):
+        (s,) = score_shapes([x])
+        return s.moi + s.hover_penalty
+
+    fd = _central_difference(loss, boxes, [1, 2])
+    np.testing.assert_allclose(score.grad[[1, 2]], fd, rtol=2e-4, atol=2e-4 * np.abs(score.grad).max())
+
+
+def test_hover_penalty_gradient_moves_the_part_towards_the_ground():
+    (score,) = score_shapes([floating_block(2.0)], with_grad=True)
+    np.testing.assert_allclose(score.grad[1, :3], [0, 1, 0], atol=1e-9)  # d distance / d centre
+    np.testing.assert_allclose(score.grad[0, :3], [0, -1, 0], atol=1e-9)
+
+
+def test_danskin_value_gradient_agrees_with_implicit_differentiation(chair_boxes):
+    boxes = short_leg(chair_boxes)
+    b, structure = padded(boxes)
+
+    def relaxed_implicit(x):
+        return shape_physics(x, structure, CONFIG).relaxed_value
+
+    def relaxed_danskin(x):
+        # lambda* held fixed: d/dx of -phi(lambda*, x) is the value gradient (Danskin)
+        system = force_system(x, structure, CONFIG.contact)
+        problem, weight, _ = dual_problem(system, CONFIG.relax)
+        lam = jax.lax.stop_gradient(solve_dual(problem, CONFIG.relax).multipliers)
+        return -dual_objective(lam, problem) * weight**2
+
+    g_implicit = jax.grad(relaxed_implicit)(b)
+    g_danskin = jax.grad(relaxed_danskin)(b)
+    assert float(jnp.abs(g_implicit).max()) > 1e-6
+    np.testing.assert_allclose(g_implicit, g_danskin, rtol=1e-5, atol=1e-8 * float(jnp.abs(g_implicit).max()))
