@@ -241,3 +241,11 @@ def _grounded(contacts: list[tuple[int, int]], n_parts: int) -> np.ndarray:
         parent[find(a)] = find(b)
     root = find(n_parts)
     return np.array([find(i) == root for i in range(n_parts)], dtype=bool)
+
+
+def vertex_normals(boxes: np.ndarray, interfaces: Interfaces, config: ContactConfig = ContactConfig()) -> np.ndarray:
+    """Unit normal at every interface vertex, pointing from part_a into part_b: (V, 3)."""
+    frames = with_ground(box_frames(boxes), config)
+    it = interfaces.vert_iface
+    axes = frames.axes[interfaces.owner[it], :, interfaces.axis[it]]
+    return interfaces.sign[it, None] * axes

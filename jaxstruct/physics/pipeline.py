@@ -18,7 +18,7 @@ import numpy as np
 
 from jaxstruct.geometry.interfaces import Interfaces, compute_interfaces
 from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, shape_physics
-from jaxstruct.physics.system import ContactStructure, pad_boxes, pad_structure
+from jaxstruct.physics.system import ContactStructure, force_system, pad_boxes, pad_structure
 
 
 class ShapeScore(NamedTuple):
@@ -105,3 +105,23 @@ def _score(result: PhysicsResult, row: int, interfaces: Interfaces, grad) -> Sha
                       compression=result.compression[row, :n_verts],
                       tension=result.tension[row, :n_verts],
                       grad=None if grad is None else grad[:n_parts])
+
+
+def host_force_system(boxes: np.ndarray, interfaces: Interfaces, config: PhysicsConfig = PhysicsConfig()):
+    """The same force system as numpy arrays for the scipy reference solvers
+    (``jaxstruct.physics.reference.ForceSystem``): active vertices only, ground = index P."""
+    from jaxstruct.physics.reference import ForceSystem as ReferenceSystem
+
+    bucket = bucket_for(interfaces.n_parts, len(interfaces.vert_iface))
+    b, s = stack_padded([boxes], [interfaces], bucket)
+    system = jax.tree.map(lambda x: np.asarray(x[0]), jax.vmap(
+        lambda bb, ss: force_system(bb, ss, config.contact))(b, s))
+    p = interfaces.n_parts
+    keep = system.vert_mask
+    ground = lambda idx: np.where(idx == bucket.n_parts, p, idx)  # noqa: E731
+    active = system.part_active[:p]
+    # inactive (hovering) parts keep their rows but weigh nothing: they get no equations to meet
+    return ReferenceSystem(vertices=system.vertices[keep], normals=system.normals[keep],
+                           tangents=system.tangents[keep], part_a=ground(system.part_a[keep]),
+                           part_b=ground(system.part_b[keep]), centroids=system.centroids[:p],
+                           weights=np.where(active, system.weights[:p], 0.0))

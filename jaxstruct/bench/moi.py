@@ -1,0 +1,102 @@
+"""``jaxstruct bench moi``: batched MOI + gradient vs the seed paper's scipy trust-constr solver.
+
+Both run in this process on the same generated chairs and the same force systems; the ratio is
+seed seconds per shape over ours. Ours is reported twice: the jitted device part alone (what a
+training step adds when interfaces are prepared by the input pipeline) and with the host
+interfaces (manifold3d) included.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--sizes", default="8,16,32,64", help="approximate leaf counts")
+    parser.add_argument("--shapes", type=int, default=16, help="shapes per size")
+    parser.add_argument("--repeats", type=int, default=5, help="timed repeats of each batch")
+    parser.add_argument("--seed-shapes", type=int, default=2,
+                        help="shapes per size solved by the seed method (it is slow)")
+    parser.add_argument("--seed-max-parts", type=int, default=16,
+                        help="largest size given to the seed method")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def _fit_exponent(sizes, costs) -> float:
+    import numpy as np
+
+    return float(np.polyfit(np.log(sizes), np.log(costs), 1)[0])
+
+
+def run(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from jaxstruct.data.synth import generate_chair
+    from jaxstruct.geometry.interfaces import compute_interfaces
+    from jaxstruct.physics.moi import PhysicsConfig
+    from jaxstruct.physics.pipeline import bucket_for, compiled_physics, host_force_system, stack_padded
+    from jaxstruct.physics.reference import seed_moi
+    from jaxstruct.shape import leaf_boxes
+
+    config = PhysicsConfig()
+    fn = compiled_physics(config, True)
+    rows = []
+    for size in [int(s) for s in args.sizes.split(",")]:
+        rng = np.random.default_rng([args.seed, size])
+        boxes = [leaf_boxes(generate_chair(rng, n_parts=size)) for _ in range(args.shapes)]
+        t0 = time.perf_counter()
+        interfaces = [compute_interfaces(b, config.contact) for b in boxes]
+        host_s = (time.perf_counter() - t0) / len(boxes)
+        bucket = bucket_for(max(f.n_parts for f in interfaces), max(len(f.vert_iface) for f in interfaces))
+        b, s = stack_padded(boxes, interfaces, bucket)
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(b, s))
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for _ in range(args.repeats):
+            result, _ = jax.block_until_ready(fn(b, s))
+        device_s = (time.perf_counter() - t0) / args.repeats / len(boxes)
+        row = {"size": size, "mean_parts": float(np.mean([f.n_parts for f in interfaces])),
+               "mean_vertices": float(np.mean([len(f.vert_iface) for f in interfaces])),
+               "bucket": list(bucket), "compile_s": compile_s, "ours_device_ms": 1e3 * device_s,
+               "ours_with_host_ms": 1e3 * (device_s + host_s),
+               "mean_newton_steps": float(np.mean(np.asarray(result.num_steps))),
+               "all_successful": bool(np.all(np.asarray(result.status) == 0))}
+        if size <= args.seed_max_parts and args.seed_shapes > 0:
+            seconds, gaps = [], []
+            for i in range(min(args.seed_shapes, len(boxes))):
+                system = host_force_system(boxes[i], interfaces[i], config)
+                t0 = time.perf_counter()
+                ref = seed_moi(system, alpha=config.relax.alpha)
+                seconds.append(time.perf_counter() - t0)
+                gaps.append(abs(ref.moi - float(result.moi[i])))
+            row["seed_ms"] = 1e3 * float(np.mean(seconds))
+            row["speedup_device"] = row["seed_ms"] / row["ours_device_ms"]
+            row["speedup_with_host"] = row["seed_ms"] / row["ours_with_host_ms"]
+            row["seed_minus_ours_moi_max"] = float(max(gaps))
+        rows.append(row)
+    summary = {"rows": rows, "device": jax.devices()[0].device_kind,
+               "ours_growth_exponent": _fit_exponent([r["mean_parts"] for r in rows],
+                                                     [r["ours_device_ms"] for r in rows])}
+    seeded = [r for r in rows if "seed_ms" in r]
+    if len(seeded) >= 2:
+        summary["seed_growth_exponent"] = _fit_exponent([r["mean_parts"] for r in seeded],
+                                                        [r["seed_ms"] for r in seeded])
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"batched MOI + gradient, float64, {summary['device']}, {args.shapes} shapes per size")
+    print(f"{'parts':>6} {'verts':>6} {'ours ms':>9} {'+host ms':>9} {'steps':>6} {'seed ms':>9} "
+          f"{'speedup':>9} {'+host':>7} {'compile s':>9}")
+    for r in rows:
+        seed = f"{r['seed_ms']:9.1f} {r['speedup_device']:8.0f}x {r['speedup_with_host']:6.0f}x" if "seed_ms" in r \
+            else f"{'-':>9} {'-':>9} {'-':>7}"
+        print(f"{r['mean_parts']:6.1f} {r['mean_vertices']:6.0f} {r['ours_device_ms']:9.3f} "
+              f"{r['ours_with_host_ms']:9.3f} {r['mean_newton_steps']:6.1f} {seed} {r['compile_s']:9.1f}")
+    print(f"cost growth ~ parts^{summary['ours_growth_exponent']:.2f} (ours)"
+          + (f", parts^{summary['seed_growth_exponent']:.2f} (seed)" if "seed_growth_exponent" in summary else ""))
+    return 0
