@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 import os
 
+# One real PartNet chair (StructureNet's example_boxshape.json, MIT licence, Kaichun Mo et al.).
+EXAMPLE_CHAIR = os.path.join(os.path.dirname(os.path.dirname(__file__)), "data", "partnet_chair_example.json")
 DEMO_DEFECTS = ((), ("hovering",), ("short_leg",), ("overhanging_back",), ("tilted_legs",))
 
 
@@ -37,10 +39,7 @@ def run(args) -> int:
     renders_dir = os.path.join(args.out, "renders")
     os.makedirs(shapes_dir, exist_ok=True)
     os.makedirs(renders_dir, exist_ok=True)
-    example = os.path.join(os.path.dirname(__file__), "..", "..", "tests", "data", "partnet_chair_example.json")
-    named = []
-    if os.path.exists(example):
-        named.append(("partnet_example", load_shape(example)))
+    named = [("partnet_example", load_shape(EXAMPLE_CHAIR))]
     for defects in DEMO_DEFECTS:
         for i in range(args.per_kind):
             rng = np.random.default_rng([args.seed, len(named), i])
