@@ -1,0 +1,82 @@
+"""Host interfaces: contact tolerance, deep penetration, order invariance, ground contact."""
+
+import numpy as np
+import pytest
+
+from jaxstruct.geometry.boxes import box_frames, candidate_pairs, separating_gap
+from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces, vertex_normals
+from jaxstruct.shape import make_box
+from shapes import rot_z
+
+
+def two_cubes(gap, dx=0.0):
+    return np.stack([make_box((0, 0.5, 0), (1, 1, 1)), make_box((dx, 1.5 + gap, 0), (1, 1, 1))])
+
+
+def test_separating_gap_matches_axis_aligned_distance():
+    frames = box_frames(two_cubes(0.3))
+    assert separating_gap(frames, np.array([0]), np.array([1]))[0] == pytest.approx(0.3)
+    # a rotated box: the gap along the cross/face axes is the true separation of the closest features
+    x, y = rot_z(np.pi / 4)
+    boxes = np.stack([make_box((0, 0, 0), (1, 1, 1)), make_box((0.5 + np.sqrt(0.5) + 0.1, 0, 0), (1, 1, 1), x, y)])
+    assert separating_gap(box_frames(boxes), np.array([0]), np.array([1]))[0] == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("gap, touching", [(-0.02, True), (0.0, True), (0.006, True), (0.012, False), (0.5, False)])
+def test_contact_tolerance(gap, touching):
+    config = ContactConfig(contact_tol=0.01)
+    assert (len(candidate_pairs(box_frames(two_cubes(gap)), config.contact_tol)) == 1) == touching
+    interfaces = compute_interfaces(two_cubes(gap), config)
+    between = [(a, b) for a, b in zip(interfaces.part_a, interfaces.part_b) if 2 not in (a, b)]
+    assert (len(between) == 1) == touching
+    assert interfaces.grounded[1] == touching
+
+
+def test_stacked_cubes_interface_is_the_shared_square_at_mid_penetration():
+    interfaces = compute_interfaces(two_cubes(-0.02, dx=0.3))
+    (k,) = [i for i in range(interfaces.n_interfaces) if interfaces.part_a[i] != 2]
+    polygon = interfaces.polygons()[k]
+    assert len(polygon) == 4
+    np.testing.assert_allclose(polygon[:, 1], 0.99)  # middle of the overlap [0.98, 1.0]
+    grow = 0.01 / 2
+    assert polygon[:, 0].min() == pytest.approx(-0.2 - grow) and polygon[:, 0].max() == pytest.approx(0.5 + grow)
+    normal = vertex_normals(two_cubes(-0.02, dx=0.3), interfaces)[interfaces.vert_iface == k]
+    np.testing.assert_allclose(np.abs(normal), [[0, 1, 0]] * 4, atol=1e-12)
+
+
+def test_deep_penetration_picks_the_least_push_out_axis():
+    # a thin leg pushed 0.05 into a thick seat: the normal is vertical although the leg is
+    # thinner (0.04) than its penetration
+    leg = make_box((0, 0.5, 0), (0.04, 1.0, 0.04))
+    seat = make_box((0, 1.0 - 0.05 + 0.1, 0), (1.0, 0.2, 1.0))
+    interfaces = compute_interfaces(np.stack([leg, seat]))
+    (k,) = [i for i in range(interfaces.n_interfaces) if interfaces.part_a[i] != 2]
+    normal = vertex_normals(np.stack([leg, seat]), interfaces)[interfaces.vert_iface == k][0]
+    np.testing.assert_allclose(np.abs(normal), [0, 1, 0], atol=1e-12)
+    assert interfaces.grounded.all()
+
+
+def test_interfaces_do_not_depend_on_part_order():
+    boxes = np.stack([make_box((x, 0.5, z), (0.1, 1, 0.1)) for x in (-0.4, 0.4) for z in (-0.4, 0.4)]
+                     + [make_box((0, 1.04, 0), (1, 0.1, 1))])
+    perm = np.array([4, 2, 0, 3, 1])
+    a, b = compute_interfaces(boxes), compute_interfaces(boxes[perm])
+
+    def canonical(interfaces, order):
+        out = []
+        for i, poly in enumerate(interfaces.polygons()):
+            parts = tuple(sorted(int(order[p]) if p < len(order) else -1
+                                 for p in (interfaces.part_a[i], interfaces.part_b[i])))
+            out.append((parts, tuple(np.round(np.sort(poly, axis=0).ravel(), 9))))
+        return sorted(out)
+
+    assert canonical(a, np.arange(5)) == canonical(b, perm)
+
+
+def test_tilted_box_touches_the_ground_near_its_lowest_edge():
+    x, y = rot_z(np.radians(20))
+    interfaces = compute_interfaces(np.stack([make_box((0, 1.0, 0), (0.2, 1.0, 0.3), x, y)]))
+    assert interfaces.n_interfaces == 1 and interfaces.grounded[0]
+    polygon = interfaces.polygons()[0]
+    assert len(polygon) >= 3
+    assert np.ptp(polygon[:, 1]) < 1e-12  # horizontal section
