@@ -8,7 +8,7 @@ import sys
 
 # Modules under jaxstruct.cli, each defining register(subparsers) -> None; a subcommand's
 # handler returns the exit status.
-_COMMAND_MODULES = ("data", "moi", "render", "bench", "demo")
+_COMMAND_MODULES = ("data", "moi", "render", "bench", "demo", "train", "sample", "eval")
 
 
 class UsageError(Exception):

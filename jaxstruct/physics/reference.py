@@ -309,8 +309,8 @@ def _lp_equilibrium(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
 
 
 def _kkt_on_support(matrix: np.ndarray, rhs: np.ndarray, tension_mask: np.ndarray,
-                    support: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares KKT solve of ``min ||y_s||^2 s.t. matrix[:, support] y_S = rhs``: ``(y (n,), nu (m,))``."""
+                    support: np.ndarray) -> np.ndarray:
+    """Least-squares KKT solve of ``min ||y_s||^2 s.t. matrix[:, support] y_S = rhs``; ``y (n,)``, zero off the support."""
     sub = matrix[:, support]
     n_rows, n_support = matrix.shape[0], support.size
     hessian = np.diag(2.0 * tension_mask[support].astype(np.float64))
@@ -318,7 +318,7 @@ def _kkt_on_support(matrix: np.ndarray, rhs: np.ndarray, tension_mask: np.ndarra
     solution = np.linalg.lstsq(kkt, np.concatenate([np.zeros(n_support), rhs]), rcond=None)[0]
     y = np.zeros(matrix.shape[1])
     y[support] = solution[:n_support]
-    return y, solution[n_support:]
+    return y
 
 
 def _polish_on_support(matrix: np.ndarray, rhs: np.ndarray, tension_mask: np.ndarray,
@@ -327,7 +327,7 @@ def _polish_on_support(matrix: np.ndarray, rhs: np.ndarray, tension_mask: np.nda
     support = np.nonzero(y > 0.0)[0]
     if support.size == 0:
         return y
-    polished, _ = _kkt_on_support(matrix, rhs, tension_mask, support)
+    polished = _kkt_on_support(matrix, rhs, tension_mask, support)
     if polished.min() < -1e-12 * max(1.0, np.abs(polished).max()):
         return y
     polished = np.maximum(polished, 0.0)
@@ -338,33 +338,82 @@ def _polish_on_support(matrix: np.ndarray, rhs: np.ndarray, tension_mask: np.nda
 
 
 def _is_optimal(matrix: np.ndarray, rhs: np.ndarray, tension_mask: np.ndarray, y: np.ndarray,
-                tol: float = 1e-7) -> bool:
-    """KKT certificate for ``y``: feasible, and multipliers ``nu`` exist with the reduced gradient
-    ``2 y_s + matrix^T nu`` zero on the support of ``y`` and ``>= 0`` off it (to ``tol``)."""
-    if y.min() < 0.0 or np.linalg.norm(matrix @ y - rhs) > tol:
-        return False
-    support = np.nonzero(y > 0.0)[0]
+                multipliers: np.ndarray, tol: float = 1e-7) -> bool:
+    """KKT certificate: ``y >= 0`` solves ``matrix y = rhs`` and, with the equality multipliers,
+    the reduced gradient ``r = 2 y_s + matrix^T multipliers`` is ``>= 0`` and complementary to ``y``."""
     gradient = 2.0 * np.where(tension_mask, y, 0.0)
-    nu = np.linalg.lstsq(matrix[:, support].T, -gradient[support], rcond=None)[0]
-    reduced = gradient + matrix.T @ nu
-    scale = max(1.0, np.abs(gradient).max(), np.abs(matrix.T @ nu).max())
-    return bool(np.abs(reduced[support]).max(initial=0.0) <= tol * scale
-                and reduced.min(initial=0.0) >= -tol * scale)
+    pull = matrix.T @ multipliers
+    reduced = gradient + pull
+    scale = max(1.0, np.abs(gradient).max(), np.abs(pull).max())
+    return bool(np.linalg.norm(matrix @ y - rhs) <= tol and y.min() >= -tol
+                and reduced.min() >= -tol * scale
+                and np.abs(reduced) @ np.abs(y) <= tol * scale * max(1.0, np.abs(y).sum()))
+
+
+def _is_bounded_least_squares_optimum(matrix: np.ndarray, target: np.ndarray, y: np.ndarray,
+                                      tol: float = 1e-10) -> bool:
+    """KKT check of ``y >= 0`` for ``min ||matrix y - target||^2``: gradient ``>= 0`` and ``_|_ y``."""
+    gradient = matrix.T @ (matrix @ y - target)
+    scale = max(1.0, np.abs(matrix.T @ target).max())
+    return bool(gradient.min() >= -tol * scale and np.abs(gradient) @ y <= tol * scale * max(1.0, y.sum()))
+
+
+def _lawson_hanson(matrix: np.ndarray, target: np.ndarray, start: np.ndarray,
+                   max_steps: int = 500) -> np.ndarray:
+    """Lawson–Hanson active-set NNLS warm-started from ``start >= 0``; returns ``y >= 0``, shape (n,)."""
+    y = start.copy()
+    passive = y > 0.0
+    blocked = np.zeros_like(passive)  # entered and left at once: skip until another entry sticks
+    entering = None
+    scale = max(1.0, np.abs(matrix.T @ target).max())
+    for _ in range(max_steps):
+        while passive.any():
+            trial = np.zeros_like(y)
+            trial[passive] = np.linalg.lstsq(matrix[:, passive], target, rcond=None)[0]
+            leaving = passive & (trial <= 0.0)
+            if not leaving.any():
+                y = trial
+                break
+            step = np.min(y[leaving] / (y[leaving] - trial[leaving]))
+            y = np.maximum(y + step * (trial - y), 0.0)
+            passive &= y > 0.0
+            y[~passive] = 0.0
+        if entering is not None:
+            if passive[entering]:
+                blocked[:] = False
+            else:
+                blocked[entering] = True
+        descent = matrix.T @ (target - matrix @ y)
+        candidates = ~passive & ~blocked & (descent > 1e-12 * scale)
+        if not candidates.any():
+            break
+        entering = int(np.argmax(np.where(candidates, descent, -np.inf)))
+        passive[entering] = True
+    return y
 
 
 def _bounded_least_squares(matrix: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """``argmin ||matrix y - target||`` over ``y >= 0`` (BVLS active set; scipy's ``nnls`` stalls on
-    these degenerate generator columns)."""
-    return scipy.optimize.lsq_linear(matrix, target, bounds=(0.0, np.inf), method="bvls",
-                                     tol=1e-15, max_iter=20 * matrix.shape[1]).x
+    """``argmin ||matrix y - target||`` over ``y >= 0``: scipy's ``nnls`` (fast); where it stalls short
+    of the optimum (it can on the degenerate generator columns) a warm-started Lawson–Hanson pass,
+    then BVLS as the last resort."""
+    y = np.maximum(scipy.optimize.nnls(matrix, target, maxiter=50 * matrix.shape[1])[0], 0.0)
+    if _is_bounded_least_squares_optimum(matrix, target, y):
+        return y
+    y = _lawson_hanson(matrix, target, y)
+    if _is_bounded_least_squares_optimum(matrix, target, y):
+        return y
+    return np.maximum(scipy.optimize.lsq_linear(matrix, target, bounds=(0.0, np.inf), method="bvls",
+                                                tol=1e-15, max_iter=20 * matrix.shape[1]).x, 0.0)
 
 
 def _multiplier_method(matrix: np.ndarray, rhs: np.ndarray, tension_mask: np.ndarray,
                        penalty: float = 1e4, max_outer: int = 200, tol: float = 1e-13
-                       ) -> tuple[np.ndarray, int]:
+                       ) -> tuple[np.ndarray, np.ndarray, int]:
     """``min ||y_s||^2 s.t. matrix y = rhs, y >= 0`` by the method of multipliers; inner steps are
     exact bounded least-squares solves of ``||y_s||^2 + penalty/2 ||matrix y - rhs + lam/penalty||^2``.
-    Stops when the equality residual and the change of ``y`` are both below ``tol``."""
+    Stops when the equality residual is below ``tol`` and the tensions (unique at the optimum) settle.
+    Returns ``(y, multipliers, outer iterations)``; each inner optimum makes the updated multipliers
+    exact KKT multipliers of ``y``, so a feasible ``y`` is optimal."""
     scale = np.sqrt(penalty / 2.0)
     selector = np.diag(tension_mask.astype(np.float64))[tension_mask]
     stacked = np.vstack([scale * matrix, selector])
@@ -376,11 +425,11 @@ def _multiplier_method(matrix: np.ndarray, rhs: np.ndarray, tension_mask: np.nda
         y_next = _bounded_least_squares(stacked, target)
         violation = matrix @ y_next - rhs
         multipliers = multipliers + penalty * violation
-        step = np.linalg.norm(y_next - y)
+        tension_step = np.linalg.norm((y_next - y)[tension_mask])
         y = y_next
-        if np.linalg.norm(violation) < tol and step < 1e-10 * max(1.0, np.linalg.norm(y)):
+        if np.linalg.norm(violation) < tol and tension_step < 1e-10 * max(1.0, np.linalg.norm(y[tension_mask])):
             break
-    return y, outer
+    return y, multipliers, outer
 
 
 def _exact_generators(system: ForceSystem, alpha: float) -> tuple[np.ndarray, bool, int]:
@@ -401,9 +450,9 @@ def _exact_generators(system: ForceSystem, alpha: float) -> tuple[np.ndarray, bo
         return scale * (to_forces @ y), True, 1
     if _lp_equilibrium(matrix, rhs) is None:
         return np.full(4 * n_vertices, np.nan), False, 1
-    y, outer = _multiplier_method(matrix, rhs, tension_mask)
+    y, multipliers, outer = _multiplier_method(matrix, rhs, tension_mask)
     y = _polish_on_support(matrix, rhs, tension_mask, y)
-    return scale * (to_forces @ y), _is_optimal(matrix, rhs, tension_mask, y), outer
+    return scale * (to_forces @ y), _is_optimal(matrix, rhs, tension_mask, y, multipliers), outer
 
 
 def _exact_slsqp(system: ForceSystem, alpha: float, n_starts: int = 3) -> tuple[np.ndarray, bool, int]:
@@ -424,7 +473,7 @@ def _exact_slsqp(system: ForceSystem, alpha: float, n_starts: int = 3) -> tuple[
         x0 = seed_initial_guess(n_vertices, alpha, seed=start) / max(n_vertices, 1)
         result = scipy.optimize.minimize(
             tension_objective, x0, jac=_tension_gradient, method="SLSQP", bounds=bounds,
-            constraints=constraints, options={"ftol": 1e-16, "maxiter": 2000})
+            constraints=constraints, options={"ftol": 1e-14, "maxiter": 2000})
         iterations += int(result.nit)
         feasible = np.linalg.norm(a_dense @ result.x - rhs) < 1e-9
         key = (not feasible, tension_objective(result.x))

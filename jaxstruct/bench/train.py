@@ -1,0 +1,129 @@
+"""``jaxstruct bench train``: the jitted StructureNet train step on synthetic chairs.
+
+Measures the compile time (first call) and the steady-state steps/s and shapes/s of
+``make_train_step`` for the default model (feature/hidden 256, batch 32) on procedural chairs
+chosen to resemble the released PartNet example (13 nodes, 40 sibling edges: a four-leg base
+whose legs carry all three symmetry types). The PyTorch baseline is a recorded figure: the
+original StructureNet ``train_box.py`` (2 CPU threads, its own per-shape recursion) measured
+on this machine at 3.0 shapes/s; it is not re-measured in the run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+PYTORCH_SHAPES_PER_S = 3.0      # recorded: StructureNet train_box.py on this machine (not measured in-run)
+TARGET_SHAPES_PER_S = 90.0      # the goal, 30x the baseline
+REFERENCE_NODES, REFERENCE_EDGES = 13, 40
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--steps", type=int, default=10, help="timed steps after compilation (default 10)")
+    parser.add_argument("--batch-size", type=int, default=32, help="shapes per step (default 32)")
+    parser.add_argument("--feature-size", type=int, default=256, help="feature and hidden size (default 256)")
+    parser.add_argument("--distinct", type=int, default=8, help="distinct chairs in the batch (default 8)")
+    parser.add_argument("--seed", type=int, default=0, help="chair generator seed (default 0)")
+
+
+def _edge_count(tree) -> int:
+    from jaxstruct.shape import iter_nodes
+
+    return sum(len(n.edges) for _, n in iter_nodes(tree))
+
+
+def pick_chairs(n_distinct: int, seed: int, max_tries: int = 3000) -> list:
+    """Procedural chairs closest to the reference size (13 nodes, 40 edges), by relative
+    distance in node and edge count, taking the best of up to ``max_tries`` candidates
+    (stopping early once ``n_distinct`` chairs have at most 16 nodes and at least 30 edges)."""
+    from jaxstruct.data.synth import generate_chair, shape_rng
+    from jaxstruct.shape import count_nodes
+
+    scored = []
+    close = 0
+    for i in range(max_tries):
+        tree = generate_chair(shape_rng(seed, i))
+        nodes, edges = count_nodes(tree), _edge_count(tree)
+        scored.append((abs(nodes - REFERENCE_NODES) / REFERENCE_NODES + abs(edges - REFERENCE_EDGES) / REFERENCE_EDGES,
+                       i, tree))
+        close += nodes <= 16 and edges >= 30
+        if close >= n_distinct:
+            break
+    scored.sort(key=lambda s: s[:2])
+    return [tree for _, _, tree in scored[:n_distinct]]
+
+
+def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, distinct: int = 8,
+            seed: int = 0) -> dict:
+    """The benchmark's figures as a dict (see the module docstring)."""
+    import jax
+    import numpy as np
+
+    from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
+    from jaxstruct.data.semantics import load_semantics
+    from jaxstruct.model.config import ModelConfig
+    from jaxstruct.shape import count_nodes
+    from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step
+
+    chairs = pick_chairs(distinct, seed)
+    trees = [chairs[i % len(chairs)] for i in range(batch_size)]
+    sem = load_semantics()
+    config = ModelConfig(feature_size=feature_size, hidden_size=feature_size, n_semantics=sem.n_semantics)
+    spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
+    batch = trees_to_batch(trees, spec, sem)
+    optimizer = make_optimizer()
+    state = init_train_state(jax.random.key(0), config, optimizer)
+    train_step = make_train_step(config, optimizer)
+
+    tick = time.perf_counter()
+    state, metrics = train_step(state, batch)
+    jax.block_until_ready((state, metrics))
+    compile_s = time.perf_counter() - tick
+    tick = time.perf_counter()
+    for _ in range(steps):
+        state, metrics = train_step(state, batch)
+    jax.block_until_ready((state, metrics))
+    step_s = (time.perf_counter() - tick) / steps
+    shapes_per_s = batch_size / step_s
+    device = jax.devices()[0]
+    return {
+        "benchmark": "train_step",
+        "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
+        "cpu_count": os.cpu_count(),
+        "batch_size": batch_size, "feature_size": feature_size, "timed_steps": steps,
+        "distinct_chairs": len(chairs),
+        "mean_nodes": float(np.mean([count_nodes(t) for t in chairs])),
+        "mean_edges": float(np.mean([_edge_count(t) for t in chairs])),
+        "spec": spec._asdict(),
+        "compile_s": compile_s, "step_s": step_s, "steps_per_s": 1.0 / step_s, "shapes_per_s": shapes_per_s,
+        "baseline_shapes_per_s": PYTORCH_SHAPES_PER_S,
+        "baseline": "recorded figure (PyTorch StructureNet train_box.py on this machine), not measured in-run",
+        "speedup": shapes_per_s / PYTORCH_SHAPES_PER_S,
+        "target_shapes_per_s": TARGET_SHAPES_PER_S,
+        "meets_target": shapes_per_s >= TARGET_SHAPES_PER_S,
+        "final_loss": float(metrics["total"]),
+    }
+
+
+def run(args) -> int:
+    from jaxstruct.cli import UsageError
+
+    for name in ("steps", "batch_size", "feature_size", "distinct"):
+        if getattr(args, name) < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be at least 1 (got {getattr(args, name)})")
+    result = measure(args.batch_size, args.feature_size, args.steps, args.distinct, args.seed)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"train step, batch {result['batch_size']}, feature {result['feature_size']}, on {result['device']} "
+          f"({result['cpu_count']} CPUs)")
+    print(f"  chairs       {result['distinct_chairs']} distinct, {result['mean_nodes']:.1f} nodes / "
+          f"{result['mean_edges']:.1f} edges on average (reference {REFERENCE_NODES} / {REFERENCE_EDGES})")
+    print(f"  compile      {result['compile_s']:.1f} s (first call)")
+    print(f"  speed        {result['steps_per_s']:.2f} steps/s, {result['shapes_per_s']:.1f} shapes/s "
+          f"over {result['timed_steps']} steps")
+    print(f"  vs PyTorch   {result['speedup']:.1f}x the recorded {PYTORCH_SHAPES_PER_S} shapes/s "
+          f"(recorded figure, not measured in this run); goal >= {TARGET_SHAPES_PER_S:.0f} shapes/s: "
+          f"{'met' if result['meets_target'] else 'not met'}")
+    return 0

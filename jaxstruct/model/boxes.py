@@ -1,0 +1,236 @@
+"""Box geometry for the losses: point samples, StructureNet's box/anchor distances, symmetry maps.
+
+A box is 12 floats: center (3), size (3), x axis (3), y axis (3); the axes need not be
+normalised (they are orthonormalised here, z = x × y).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+_EPS = 1e-12
+GRID = 5  # samples per face edge: StructureNet's cube.pts has 6 faces x 5 x 5 = 150 points
+
+
+def _face_grid(axis: int, side: float) -> np.ndarray:
+    ticks = np.linspace(-0.5, 0.5, GRID)
+    u, v = np.meshgrid(ticks, ticks, indexing="xy")
+    other = [a for a in range(3) if a != axis]
+    pts = np.zeros((GRID * GRID, 3))
+    pts[:, other[0]], pts[:, other[1]], pts[:, axis] = u.ravel(), v.ravel(), side
+    return pts
+
+
+# Faces ordered z, x, y (two each) so the area weights are xy, yz, xz blocks, as StructureNet's.
+UNIT_CUBE = np.concatenate([_face_grid(a, s) for a in (2, 0, 1) for s in (0.5, -0.5)]).astype(np.float32)
+ANCHORS = np.concatenate([np.eye(3), -np.eye(3)]).astype(np.float32)  # the 6 face normals
+IDENTITY_MAP = np.concatenate([np.eye(3), np.zeros((3, 1))], axis=1).astype(np.float32)
+
+
+def rotate(mat: jax.Array, v: jax.Array) -> jax.Array:
+    """``mat @ v`` for 3 x 3 matrices (..., 3, 3) and vectors (..., 3), broadcasting.
+
+    Written as a sum of columns: XLA on CPU fuses it, where a batched dot of tiny matrices
+    or a reduction over a trailing axis of 3 is many times slower.
+    """
+    return v[..., 0:1] * mat[..., :, 0] + v[..., 1:2] * mat[..., :, 1] + v[..., 2:3] * mat[..., :, 2]
+
+
+def rotate_points(mat: jax.Array, points: jax.Array) -> jax.Array:
+    """``mat @ p`` for every point: mat (..., 3, 3), points (..., P, 3) -> (..., P, 3)."""
+    return rotate(mat[..., None, :, :], points)
+
+
+def box_rotation(box: jax.Array) -> jax.Array:
+    """(..., 12) -> (..., 3, 3) rotation whose columns are the unit x, y, z axes (Gram-Schmidt)."""
+    x = box[..., 6:9]
+    x = x / (jnp.linalg.norm(x, axis=-1, keepdims=True) + _EPS)
+    y = box[..., 9:12]
+    y = y - jnp.sum(y * x, axis=-1, keepdims=True) * x
+    y = y / (jnp.linalg.norm(y, axis=-1, keepdims=True) + _EPS)
+    return jnp.stack([x, y, jnp.cross(x, y)], axis=-1)
+
+
+def canonical_box(box: jax.Array) -> jax.Array:
+    """(..., 12) with orthonormal x, y axes."""
+    rot = box_rotation(box)
+    return jnp.concatenate([box[..., :6], rot[..., 0], rot[..., 1]], axis=-1)
+
+
+def box_points(box: jax.Array) -> jax.Array:
+    """(..., 12) -> (..., 150, 3) surface samples of the box."""
+    local = jnp.asarray(UNIT_CUBE) * box[..., None, 3:6]
+    return rotate_points(box_rotation(box), local) + box[..., None, 0:3]
+
+
+def surface_weights(size: jax.Array) -> jax.Array:
+    """(..., 3) sizes -> (..., 150) per-sample face-area weights summing to 1 (no gradient)."""
+    size = jax.lax.stop_gradient(size)
+    sx, sy, sz = size[..., 0], size[..., 1], size[..., 2]
+    n = 2 * GRID * GRID
+    blocks = [jnp.repeat(area[..., None], n, axis=-1) for area in (sx * sy, sy * sz, sx * sz)]
+    w = jnp.concatenate(blocks, axis=-1)
+    return w / (jnp.sum(w, axis=-1, keepdims=True) + _EPS)
+
+
+def squared_distances(p: jax.Array, q: jax.Array) -> jax.Array:
+    """(..., P, 3), (..., Q, 3) -> (..., P, Q)."""
+    return jnp.sum(jnp.square(p[..., :, None, :] - q[..., None, :, :]), axis=-1)
+
+
+def squared_distances(p: jax.Array, q: jax.Array) -> jax.Array:
+    """(..., P, 3), (..., Q, 3) -> (..., P, Q) all pairwise distances² (brute force)."""
+    return jnp.sum(jnp.square(p[..., :, None, :] - q[..., None, :, :]), axis=-1)
+
+
+def nearest_sample_squared(points: jax.Array, box: jax.Array) -> jax.Array:
+    """(..., P) distance² from each point (..., P, 3) to the nearest of the box's 150 samples.
+
+    Exactly ``min(squared_distances(points, box_points(box)), -1)`` with the same gradient,
+    in O(P) rather than O(150 P): in the box frame the samples are a 5 x 5 grid on each
+    face, so the nearest sample of a face is the point's coordinates snapped to the grid.
+    box (..., 12) broadcasts against the points' leading dims.
+    """
+    # Written per coordinate: XLA on CPU is ~20x slower on the same code with a trailing
+    # axis of 3.
+    rot = box_rotation(box)
+    dx, dy, dz = (points[..., k] - box[..., None, k] for k in range(3))
+    along_face, to_face = [], []
+    for k in range(3):
+        axis = rot[..., None, :, k]  # (..., 1, 3)
+        local = dx * axis[..., 0] + dy * axis[..., 1] + dz * axis[..., 2]  # (..., P)
+        size = jnp.maximum(box[..., None, 3 + k], 1e-9)
+        step = size / (GRID - 1)
+        half_ticks = (GRID - 1) / 2
+        tick = jnp.clip(jnp.floor(jax.lax.stop_gradient(local / step) + 0.5), -half_ticks, half_ticks)
+        along_face.append(jnp.square(local - tick * step))  # when axis k runs along the face
+        to_face.append(jnp.square(jnp.abs(local) - size / 2))  # to the nearer face across axis k
+    in_plane = along_face[0] + along_face[1] + along_face[2]
+    per_face = [in_plane - along_face[k] + to_face[k] for k in range(3)]
+    return jnp.minimum(jnp.minimum(per_face[0], per_face[1]), per_face[2])
+
+
+def map_box(affine: jax.Array, box: jax.Array) -> jax.Array:
+    """The image (..., 12) of a box under a rigid map or reflection (..., 3, 4).
+
+    The box's sample set maps onto the image's (the grid is symmetric per axis).
+    """
+    rot = box_rotation(box)
+    lin = affine[..., :3]
+    center = rotate(lin, box[..., 0:3]) + affine[..., 3]
+    x, y = rotate(lin, rot[..., 0]), rotate(lin, rot[..., 1])
+    return jnp.concatenate([center, jnp.broadcast_to(box[..., 3:6], center.shape), x, y], axis=-1)
+
+
+def box_distance(pred: jax.Array, gt: jax.Array) -> jax.Array:
+    """StructureNet's box loss: area-weighted two-way chamfer of box samples, halved. (...)."""
+    to_pred = nearest_sample_squared(box_points(gt), pred)
+    to_gt = nearest_sample_squared(box_points(pred), gt)
+    w_gt, w_pred = surface_weights(gt[..., 3:6]), surface_weights(pred[..., 3:6])
+    gt_side = jnp.sum(to_pred * w_gt, -1) / (jnp.sum(w_gt, -1) + _EPS)
+    pred_side = jnp.sum(to_gt * w_pred, -1) / (jnp.sum(w_pred, -1) + _EPS)
+    return (gt_side + pred_side) / 2
+
+
+def mapped_chamfer(affine: jax.Array, box_a: jax.Array, box_b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Chamfer halves between box a mapped by ``affine`` and box b: (..., 150) each,
+    distance² from each mapped sample of a to b's samples and from each sample of b back."""
+    to_b = nearest_sample_squared(apply_map(affine, box_points(box_a)), box_b)
+    to_a = nearest_sample_squared(box_points(box_b), map_box(affine, box_a))
+    return to_b, to_a
+
+
+def anchor_distance(pred: jax.Array, gt: jax.Array) -> jax.Array:
+    """StructureNet's anchor loss: chamfer of the rotated face normals, halved. (...).
+
+    Invariant to the box symmetries (axis sign flips and permutations).
+    """
+    anchors = jnp.asarray(ANCHORS)
+    a_gt = rotate_points(box_rotation(gt), anchors)
+    a_pred = rotate_points(box_rotation(pred), anchors)
+    d = squared_distances(a_gt, a_pred)
+    return (jnp.mean(jnp.min(d, -1), -1) + jnp.mean(jnp.min(d, -2), -1)) / 2
+
+
+def apply_map(affine: jax.Array, points: jax.Array) -> jax.Array:
+    """(..., 3, 4) affine map, (..., P, 3) points -> (..., P, 3)."""
+    return rotate_points(affine[..., :3], points) + affine[..., None, :, 3]
+
+
+def _translation_map(ca: jax.Array, cb: jax.Array) -> jax.Array:
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=ca.dtype), ca.shape[:-1] + (3, 3))
+    return jnp.concatenate([eye, (cb - ca)[..., None]], axis=-1)
+
+
+def _reflection_map(ca: jax.Array, cb: jax.Array) -> jax.Array:
+    """Reflection in the bisector plane of the two centers."""
+    d = cb - ca
+    d = d / (jnp.linalg.norm(d, axis=-1, keepdims=True) + 1e-10)
+    mid = (ca + cb) / 2
+    lin = jnp.eye(3, dtype=d.dtype) - 2 * d[..., :, None] * d[..., None, :]
+    shift = 2 * d * jnp.sum(d * mid, axis=-1, keepdims=True)
+    return jnp.concatenate([lin, shift[..., None]], axis=-1)
+
+
+def _rotation_about_axis(rot: jax.Array, ca: jax.Array, cb: jax.Array) -> jax.Array:
+    """The pure rotation (no slide along the axis) with linear part ``rot`` taking ca closest to cb.
+
+    rot (..., 3, 3); returns (..., 3, 4). A near-identity ``rot`` gives the identity map.
+    """
+    cos = jnp.clip((jnp.trace(rot, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
+    vee = jnp.stack([rot[..., 2, 1] - rot[..., 1, 2], rot[..., 0, 2] - rot[..., 2, 0],
+                     rot[..., 1, 0] - rot[..., 0, 1]], axis=-1)
+    vee_norm = jnp.linalg.norm(vee, axis=-1, keepdims=True)
+    # Near a half turn the skew part vanishes; then (R + I) / 2 = n nᵀ.
+    outer = (rot + jnp.eye(3, dtype=rot.dtype)) / 2
+    col_norm = jnp.linalg.norm(outer, axis=-2)
+    best = jnp.take_along_axis(outer, jnp.argmax(col_norm, -1)[..., None, None], axis=-1)[..., 0]
+    axis = jnp.where(vee_norm > 2e-3, vee / (vee_norm + _EPS),
+                     best / (jnp.linalg.norm(best, axis=-1, keepdims=True) + _EPS))
+    identity = cos > 1 - 1e-6
+    sin = jnp.clip(vee_norm[..., 0] / 2, 0.0, 1.0)
+    # pivot p (on the axis' perpendicular plane through 0) with (I - R) p = r, the part of
+    # cb - R ca across the axis: p = r / 2 + cot(θ / 2) / 2 (n × r)
+    rhs = cb - rotate(rot, ca)
+    rhs = rhs - axis * jnp.sum(axis * rhs, axis=-1, keepdims=True)
+    half_cot = jnp.where(identity, 0.0, sin / (2 * jnp.maximum(1 - cos, 1e-12)))
+    pivot = rhs / 2 + half_cot[..., None] * jnp.cross(axis, rhs)
+    shift = pivot - rotate(rot, pivot)
+    affine = jnp.concatenate([rot, shift[..., None]], axis=-1)
+    return jnp.where(identity[..., None, None], jnp.asarray(IDENTITY_MAP), affine)
+
+
+def _rotational_map(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
+    """Best pure rotation taking box a onto box b over the 4 proper axis-sign matchings."""
+    ra, rb = box_rotation(box_a), box_rotation(box_b)
+    signs = jnp.asarray([[1, 1, 1], [-1, -1, 1], [-1, 1, -1], [1, -1, -1]], jnp.float32)
+    cand_rot = jnp.einsum("...ij,kj,...lj->...kil", rb, signs, ra)  # Rb diag(s) Raᵀ, (..., 4, 3, 3)
+    ca, cb = box_a[..., None, 0:3], box_b[..., None, 0:3]
+    cand = _rotation_about_axis(cand_rot, jnp.broadcast_to(ca, cand_rot.shape[:-1]),
+                                jnp.broadcast_to(cb, cand_rot.shape[:-1]))
+    to_b, to_a = mapped_chamfer(cand, box_a[..., None, :], box_b[..., None, :])
+    err = jnp.mean(to_b, -1) + jnp.mean(to_a, -1)
+    pick = jnp.argmin(err, axis=-1)
+    return jnp.take_along_axis(cand, pick[..., None, None, None], axis=-3)[..., 0, :, :]
+
+
+def symmetry_map(box_a: jax.Array, box_b: jax.Array, edge_type: jax.Array) -> jax.Array:
+    """The affine map (..., 3, 4) taking box a to box b for a symmetry edge (no gradient).
+
+    ``edge_type`` indexes EDGE_TYPES: 1 ROT_SYM, 2 TRANS_SYM, 3 REF_SYM; 0 (ADJ) gives the
+    identity. Computed from the (predicted) boxes themselves, as StructureNet's compute_sym.
+    """
+    box_a, box_b = jax.lax.stop_gradient(box_a), jax.lax.stop_gradient(box_b)
+    ca, cb = box_a[..., 0:3], box_b[..., 0:3]
+    maps = jnp.stack([jnp.broadcast_to(jnp.asarray(IDENTITY_MAP), ca.shape[:-1] + (3, 4)),
+                      _rotational_map(box_a, box_b), _translation_map(ca, cb),
+                      _reflection_map(ca, cb)], axis=-3)
+    return jnp.take_along_axis(maps, edge_type[..., None, None, None], axis=-3)[..., 0, :, :]
+
+
+def rotation_6d_to_box(center: jax.Array, size: jax.Array, rot6: jax.Array) -> jax.Array:
+    """(..., 3), (..., 3), (..., 6) two raw axis vectors -> (..., 12) box with orthonormal axes."""
+    raw = jnp.concatenate([center, size, rot6], axis=-1)
+    return canonical_box(raw)

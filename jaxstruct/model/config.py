@@ -1,0 +1,63 @@
+"""The model's static configuration (hashable, so it can close over jitted functions)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Sizes, loss weights and decoding thresholds; defaults are StructureNet's box VAE.
+
+    StructureNet facts (code/config.py, code/model_box.py, code/train_box.py):
+    feature/hidden 256, 10 children, 2 encoder and 2 decoder GNN iterations, max pooling
+    over children, mean over edges; loss weights box 20, anchor 10, leaf 1, exists 1,
+    semantic 0.1, edge_exists 1, kldiv 0.05, sym 1, adj 1; unused child boxes are pulled to
+    zero size with weight 0.01 (inside the box loss); existence/edge thresholds 0.5
+    (``sigmoid > 0.5``); a node is a leaf where its leaf logit > 0.
+    """
+
+    feature_size: int = 256
+    hidden_size: int = 256
+    max_children: int = 10
+    max_depth: int = 6  # free decoding: nodes at depth max_depth - 1 are leaves
+    n_semantics: int = 58
+    n_edge_types: int = 4  # ADJ, ROT_SYM, TRANS_SYM, REF_SYM
+    num_gnn_iterations: int = 2
+    num_dec_gnn_iterations: int = 2
+    variational: bool = True
+    loss_weight_box: float = 20.0
+    loss_weight_anchor: float = 10.0
+    loss_weight_leaf: float = 1.0
+    loss_weight_exists: float = 1.0
+    loss_weight_semantic: float = 0.1
+    loss_weight_edge_exists: float = 1.0
+    loss_weight_kldiv: float = 0.05  # the KL β
+    loss_weight_sym: float = 1.0
+    loss_weight_adj: float = 1.0
+    unused_box_weight: float = 0.01
+    exists_threshold: float = 0.5
+    edge_threshold: float = 0.5
+    leaf_threshold: float = 0.5
+    decode_max_nodes: int = 64  # free decoding budget per shape
+    decode_level_width: int = 16  # free decoding: inner nodes expanded per depth level
+    semantics_path: str | None = None  # None: the packaged chair table
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown model config keys: {', '.join(unknown)}")
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def loss_weights(self) -> dict[str, float]:
+        return {"box": self.loss_weight_box, "anchor": self.loss_weight_anchor,
+                "leaf": self.loss_weight_leaf, "exists": self.loss_weight_exists,
+                "semantic": self.loss_weight_semantic, "edge_exists": self.loss_weight_edge_exists,
+                "kldiv": self.loss_weight_kldiv, "sym": self.loss_weight_sym,
+                "adj": self.loss_weight_adj}

@@ -1,0 +1,163 @@
+"""StructureNet's box-VAE losses, per shape, vectorised over the batch.
+
+Every function returns unweighted per-shape sums, shape (B,), as StructureNet's
+``node_recon_loss`` sums over the nodes and graphs of one shape (the batch mean and the
+weights are applied in ``vae.loss_fn``). Predicted boxes live in ground-truth node index
+space: ``TeacherForced.node_box[b, i]`` is the prediction for ground-truth node ``i``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxstruct.data.batch import ADJ, TreeBatch
+from jaxstruct.model import structure
+from jaxstruct.model.boxes import (anchor_distance, box_distance, box_points, map_box,
+                                   mapped_chamfer, nearest_sample_squared, surface_weights,
+                                   symmetry_map)
+from jaxstruct.model.config import ModelConfig
+from jaxstruct.model.decoder import TeacherForced
+
+_EPS = 1e-12
+_FAR = 1e6  # distance² standing in for a masked-out box
+
+
+def _sum_shape(x: jax.Array) -> jax.Array:
+    """(B, ...) -> (B,)."""
+    return jnp.sum(x.reshape(x.shape[0], -1), axis=1)
+
+
+def node_losses(tf: TeacherForced, batch: TreeBatch) -> dict[str, jax.Array]:
+    """Box, anchor and leaf losses of every ground-truth node (root included)."""
+    gt = jnp.asarray(batch.node_box, jnp.float32)
+    mask = jnp.asarray(batch.node_exists)
+    leaf = optax.sigmoid_binary_cross_entropy(tf.node_leaf_logit, jnp.asarray(batch.node_is_leaf, jnp.float32))
+    return {"box": _sum_shape(jnp.where(mask, box_distance(tf.node_box, gt), 0.0)),
+            "anchor": _sum_shape(jnp.where(mask, anchor_distance(tf.node_box, gt), 0.0)),
+            "leaf": _sum_shape(jnp.where(mask, leaf, 0.0))}
+
+
+def matched_slots(tf: TeacherForced, batch: TreeBatch) -> jax.Array:
+    """(B, L, W, C_gt, C_slot) one-hot matching of the real ground-truth children."""
+    c = tf.gt_to_slot.shape[-1]
+    real = jnp.asarray(batch.graph_children >= 0, jnp.float32)
+    return jax.nn.one_hot(tf.gt_to_slot, c, dtype=jnp.float32) * real[..., None]
+
+
+def graph_losses(tf: TeacherForced, batch: TreeBatch, adjacency: jax.Array,
+                 config: ModelConfig) -> dict[str, jax.Array]:
+    """Per child graph: slot existence, child semantics, edge existence, unused-slot sizes.
+
+    adjacency (B, L, W, C, C, T): ground-truth typed edges in ground-truth child order.
+    """
+    graph_mask = jnp.asarray(batch.graph_exists, jnp.float32)
+    child_real = jnp.asarray(batch.graph_children >= 0)
+    match = matched_slots(tf, batch)
+    slot_used = jnp.sum(match, axis=-2)  # (B, L, W, C) 1 where a real child took the slot
+    exists = jnp.sum(optax.sigmoid_binary_cross_entropy(tf.slot_exists_logits, slot_used), -1)
+
+    sem_gt = structure.gather_nodes(structure.with_dump_row(jnp.asarray(batch.node_sem)[..., None]),
+                                    batch.graph_children)[..., 0]
+    sem_pred = jnp.take_along_axis(tf.slot_sem_logits, tf.gt_to_slot[..., None], axis=-2)
+    semantic = jnp.where(child_real, optax.softmax_cross_entropy_with_integer_labels(sem_pred, sem_gt), 0.0)
+
+    edge_target = jnp.einsum("...ka,...lb,...klt->...abt", match, match, adjacency)
+    c, t = edge_target.shape[-2], edge_target.shape[-1]
+    # StructureNet divides by C * T "to make it comparable to the other losses"
+    edge = jnp.sum(optax.sigmoid_binary_cross_entropy(tf.slot_edge_logits, edge_target), (-3, -2, -1)) / (c * t)
+
+    unused = jnp.sum((1 - slot_used) * jnp.sum(jnp.square(tf.slot_box[..., 3:6]), -1), -1)
+    return {"exists": _sum_shape(exists * graph_mask),
+            "semantic": _sum_shape(jnp.sum(semantic, -1) * graph_mask),
+            "edge_exists": _sum_shape(edge * graph_mask),
+            "unused_box": config.unused_box_weight * _sum_shape(unused * graph_mask)}
+
+
+def edge_maps(tf: TeacherForced, batch: TreeBatch) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Predicted boxes of both ends of every listed edge and its symmetry map (no gradient).
+
+    Returns box_a, box_b (B, E, 12) and the map (B, E, 3, 4) taking a to b.
+    """
+    boxes = structure.with_dump_row(tf.node_box)
+    box_a = structure.gather_nodes(boxes, batch.edge_node_a)
+    box_b = structure.gather_nodes(boxes, batch.edge_node_b)
+    return box_a, box_b, symmetry_map(box_a, box_b, jnp.asarray(batch.edge_type))
+
+
+def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: jax.Array) -> dict[str, jax.Array]:
+    """Sym / adj losses between the predicted boxes of every listed edge's two children.
+
+    Sym: area-weighted two-way chamfer after mapping a by the symmetry (not halved).
+    Adj: StructureNet's ``dist1.min() + dist2.min()`` = twice the closest sample pair.
+    """
+    to_b, to_a = mapped_chamfer(maps, box_a, box_b)
+    w_a, w_b = surface_weights(box_a[..., 3:6]), surface_weights(box_b[..., 3:6])
+    sym = (jnp.sum(to_b * w_a, -1) / (jnp.sum(w_a, -1) + _EPS)
+           + jnp.sum(to_a * w_b, -1) / (jnp.sum(w_b, -1) + _EPS))
+    adj = 2 * jnp.min(nearest_sample_squared(box_points(box_a), box_b), axis=-1)
+    exists, edge_type = jnp.asarray(batch.edge_exists), jnp.asarray(batch.edge_type)
+    return {"sym": _sum_shape(jnp.where(exists & (edge_type != ADJ), sym, 0.0)),
+            "adj": _sum_shape(jnp.where(exists & (edge_type == ADJ), adj, 0.0))}
+
+
+def _nearest_in_boxes(points: jax.Array, boxes: jax.Array, box_mask: jax.Array) -> jax.Array:
+    """points (B, S, Q, 3), boxes (B, S, K, 12), box_mask (B, S, K) -> (B, S, Q) distance²
+    to the nearest sample of any unmasked box."""
+    d = nearest_sample_squared(points[:, :, None], boxes)  # (B, S, K, Q)
+    return jnp.min(jnp.where(box_mask[..., None], d, _FAR), axis=-2)
+
+
+def subtree_losses(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> dict[str, jax.Array]:
+    """StructureNet's structure-consistency terms between sibling subtrees.
+
+    Sym (both siblings inner): all proper descendants of a, mapped by the siblings'
+    symmetry, against those of b: mean two-way chamfer of the pooled samples times
+    (s_a + s_b) / 2. Adj (a sibling inner): twice the closest pair of leaf-box samples.
+    """
+    boxes = structure.with_dump_row(tf.node_box)
+    boxes_a = structure.gather_nodes(boxes, batch.sub_nodes_a)  # (B, S, K, 12)
+    boxes_b = structure.gather_nodes(boxes, batch.sub_nodes_b)
+    mask_a, mask_b = jnp.asarray(batch.sub_nodes_a >= 0), jnp.asarray(batch.sub_nodes_b >= 0)
+    term_map = jnp.take_along_axis(maps, jnp.maximum(batch.sub_edge, 0)[..., None, None], axis=1)
+    is_sym = jnp.asarray(batch.sub_is_sym)
+    boxes_a = jnp.where(is_sym[..., None, None], map_box(term_map[:, :, None], boxes_a), boxes_a)
+
+    b, s, k = mask_a.shape
+    pts_a = box_points(boxes_a).reshape(b, s, -1, 3)  # (B, S, K * P, 3)
+    pts_b = box_points(boxes_b).reshape(b, s, -1, 3)
+    n_pts = pts_a.shape[2] // k
+    pt_mask_a, pt_mask_b = jnp.repeat(mask_a, n_pts, axis=-1), jnp.repeat(mask_b, n_pts, axis=-1)
+    to_b = _nearest_in_boxes(pts_a, boxes_b, mask_b)
+    to_a = _nearest_in_boxes(pts_b, boxes_a, mask_a)
+
+    mean_a = jnp.sum(jnp.where(pt_mask_a, to_b, 0.0), -1) / jnp.maximum(jnp.sum(pt_mask_a, -1), 1)
+    mean_b = jnp.sum(jnp.where(pt_mask_b, to_a, 0.0), -1) / jnp.maximum(jnp.sum(pt_mask_b, -1), 1)
+    sym = (mean_a + mean_b) * jnp.asarray(batch.sub_weight, jnp.float32)
+    adj = 2 * jnp.min(jnp.where(pt_mask_a, to_b, _FAR), axis=-1)
+    exists = jnp.asarray(batch.sub_exists)
+    return {"sym": _sum_shape(jnp.where(exists & is_sym, sym, 0.0)),
+            "adj": _sum_shape(jnp.where(exists & ~is_sym, adj, 0.0))}
+
+
+def kl_divergence(mu: jax.Array, logvar: jax.Array) -> jax.Array:
+    """StructureNet's KL term, per shape (B,): -sum(1 + logvar - mu² - exp(logvar)) (no 1/2)."""
+    return -jnp.sum(1 + logvar - jnp.square(mu) - jnp.exp(logvar), axis=-1)
+
+
+def reconstruction_losses(tf: TeacherForced, batch: TreeBatch, config: ModelConfig) -> dict[str, jax.Array]:
+    """All unweighted reconstruction terms, each (B,): box (incl. unused slots), anchor, leaf,
+    exists, semantic, edge_exists, sym, adj."""
+    adjacency = structure.graph_adjacency(batch, config.n_edge_types)
+    out = node_losses(tf, batch)
+    graph = graph_losses(tf, batch, adjacency, config)
+    out["box"] = out["box"] + graph.pop("unused_box")
+    out.update(graph)
+    box_a, box_b, maps = edge_maps(tf, batch)
+    sibling = sibling_losses(batch, box_a, box_b, maps)
+    subtree = subtree_losses(tf, batch, maps)
+    out["sym"] = sibling["sym"] + subtree["sym"]
+    out["adj"] = sibling["adj"] + subtree["adj"]
+    return out
+

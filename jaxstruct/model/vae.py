@@ -1,0 +1,150 @@
+"""StructureNet's hierarchical graph VAE over part boxes: the public model API.
+
+``params = {"encoder": ..., "decoder": ...}`` (plain dicts of float32 arrays).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxstruct.data.batch import TreeBatch
+from jaxstruct.data.semantics import Semantics, load_semantics
+from jaxstruct.model import decoder as dec
+from jaxstruct.model import encoder as enc
+from jaxstruct.model.config import ModelConfig
+from jaxstruct.model.decoder import DecodedBatch, SemanticTables, TeacherForced
+from jaxstruct.model.losses import kl_divergence, reconstruction_losses
+from jaxstruct.shape import EDGE_TYPES, Edge, Node
+
+__all__ = ["ModelConfig", "DecodedBatch", "TeacherForced", "ExtraLoss", "init_params", "encode",
+           "loss_fn", "decode", "decoded_to_trees", "reconstruct", "semantic_tables"]
+
+# extra_loss(params, batch, decoded) -> (scalar, metrics): e.g. physics terms on the
+# teacher-forced boxes; added to the total as is (weight it inside).
+ExtraLoss = Callable[[dict, TreeBatch, TeacherForced], tuple[jax.Array, dict[str, jax.Array]]]
+
+RECONSTRUCTION_TERMS = ("box", "anchor", "leaf", "exists", "semantic", "edge_exists", "sym", "adj")
+
+
+def init_params(key: jax.Array, config: ModelConfig) -> dict:
+    k_enc, k_dec = jax.random.split(key)
+    return {"encoder": enc.init_encoder(k_enc, config), "decoder": dec.init_decoder(k_dec, config)}
+
+
+def encode(params: dict, batch: TreeBatch, config: ModelConfig) -> tuple[jax.Array, jax.Array]:
+    """Posterior (mu, logvar), each (B, F)."""
+    return enc.sample_posterior(params["encoder"], enc.encode_tree(params["encoder"], batch, config))
+
+
+def _batch_mean(per_shape: jax.Array, valid: jax.Array) -> jax.Array:
+    return jnp.sum(jnp.where(valid, per_shape, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
+
+
+def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
+            extra_loss: ExtraLoss | None = None) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Teacher-forced reconstruction + β·KL, mean over the valid shapes of the batch.
+
+    Returns the total and the weighted terms (keys: box, anchor, leaf, exists, semantic,
+    edge_exists, sym, adj, kldiv; ``recon`` = their sum without kldiv; ``total``) plus
+    whatever ``extra_loss`` reports.
+    """
+    mu, logvar = encode(params, batch, config)
+    if config.variational:
+        z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(key, mu.shape, mu.dtype)
+        kl = kl_divergence(mu, logvar)
+    else:
+        z, kl = mu, jnp.zeros(mu.shape[0], mu.dtype)
+    decoded = dec.teacher_forced(params["decoder"], z, batch, config)
+    per_shape = reconstruction_losses(decoded, batch, config)
+    per_shape["kldiv"] = kl
+    weights = config.loss_weights()
+    valid = jnp.asarray(batch.shape_valid)
+    metrics = {name: weights[name] * _batch_mean(value, valid) for name, value in per_shape.items()}
+    metrics["recon"] = sum(metrics[name] for name in RECONSTRUCTION_TERMS)
+    total = metrics["recon"] + metrics["kldiv"]
+    if extra_loss is not None:
+        extra, extra_metrics = extra_loss(params, batch, decoded)
+        total = total + extra
+        metrics.update(extra_metrics)
+    metrics["total"] = total
+    return total, metrics
+
+
+@functools.lru_cache(maxsize=8)
+def _tables_for(path: str | None) -> SemanticTables:
+    return semantic_tables(load_semantics(path))
+
+
+def semantic_tables(sem: Semantics) -> SemanticTables:
+    """The allowed parent -> child semantics and leaf-only ids of a table, as arrays."""
+    allowed = np.zeros((sem.n_semantics, sem.n_semantics), bool)
+    for parent, kids in enumerate(sem.children):
+        allowed[parent, list(kids)] = True
+    leaf_kind = np.array([not kids for kids in sem.children])
+    return SemanticTables(allowed_children=allowed, leaf_kind=leaf_kind, root_id=sem.root_id)
+
+
+def decode(params: dict, z: jax.Array, config: ModelConfig) -> DecodedBatch:
+    """Free decoding of latents z (B, F) into fixed-size hierarchy arrays (see DecodedBatch)."""
+    return dec.free_decode(params["decoder"], z, config, _tables_for(config.semantics_path))
+
+
+def _host_box(box: np.ndarray) -> np.ndarray:
+    """A float64 box with positive size and exactly orthonormal axes."""
+    box = np.asarray(box, np.float64)
+    x = box[6:9] / max(np.linalg.norm(box[6:9]), 1e-12)
+    y = box[9:12] - np.dot(box[9:12], x) * x
+    if np.linalg.norm(y) < 1e-9:  # degenerate second axis: any perpendicular will do
+        y = np.cross(x, [1.0, 0.0, 0.0] if abs(x[0]) < 0.9 else [0.0, 1.0, 0.0])
+    y = y / np.linalg.norm(y)
+    return np.concatenate([box[0:3], np.maximum(box[3:6], 1e-6), x, y])
+
+
+def decoded_to_trees(decoded: DecodedBatch, sem: Semantics) -> list[Node]:
+    """Host-side ``Node`` trees of a free decoding (a node's id is its decoded index).
+
+    Children keep slot order; an edge i -> j of type t is kept where predicted between
+    two present, distinct children (StructureNet keeps both directions as separate edges;
+    no params). A node that expanded to no child is a leaf.
+    """
+    host = DecodedBatch(*(np.asarray(a) for a in decoded))
+    trees = []
+    for b in range(host.node_exists.shape[0]):
+        graph_of = {int(host.graph_node[b, level, w]): (int(level), int(w))
+                    for level, w in zip(*np.nonzero(host.graph_node[b] >= 0))}
+
+        def children_and_edges(i: int) -> tuple[list[int], list[Edge]]:
+            if i not in graph_of:
+                return [], []
+            slot_nodes = host.graph_children[b][graph_of[i]]  # (C,)
+            slots = [int(k) for k in np.flatnonzero(slot_nodes >= 0)]
+            position = {k: p for p, k in enumerate(slots)}
+            edges = [Edge(part_a=position[si], part_b=position[sj], type=EDGE_TYPES[t])
+                     for si, sj, t in zip(*np.nonzero(host.graph_edges[b][graph_of[i]]))
+                     if si != sj and si in position and sj in position]
+            return [int(slot_nodes[k]) for k in slots], edges
+
+        def build(i: int) -> Node:
+            kids, edges = children_and_edges(i)
+            return Node(id=i, label=sem.label(int(host.node_sem[b, i])), box=_host_box(host.node_box[b, i]),
+                        children=tuple(build(c) for c in kids), edges=tuple(edges),
+                        has_children_key=bool(kids), has_edges_key=bool(edges))
+
+        trees.append(build(0))
+    return trees
+
+
+def reconstruct(params: dict, batch: TreeBatch, config: ModelConfig) -> list[Node]:
+    """Encode (posterior mean) and free-decode the valid shapes of a batch."""
+    mu, _ = _encode_jit(params, batch, config)
+    trees = decoded_to_trees(_decode_jit(params, mu, config), load_semantics(config.semantics_path))
+    return [t for t, ok in zip(trees, np.asarray(batch.shape_valid)) if ok]
+
+
+_encode_jit = jax.jit(encode, static_argnums=2)
+_decode_jit = jax.jit(decode, static_argnums=2)

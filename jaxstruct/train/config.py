@@ -1,0 +1,312 @@
+"""Run configuration: YAML files with three sections kept apart — ``data``, ``model``, ``train``.
+
+``load_config(path, overrides)`` reads a file (any subset of keys; the rest take the defaults
+below, which are ``configs/synthetic_chair.yaml``), applies ``section.key=value`` overrides
+(values parsed as YAML scalars or flow lists), and checks every key and type. Mistakes raise
+``ConfigError`` whose message is one line naming the file (or the override) and the key.
+
+The ``model`` section is ``jaxstruct.model.vae.ModelConfig``'s fields; it is validated
+against that class, imported only when a config is loaded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import types
+import typing
+from typing import Any
+
+import yaml
+
+SECTIONS = ("data", "model", "train")
+DATA_SOURCES = ("synthetic", "files")
+DEFAULT_CONFIG_NAME = "synthetic_chair"
+
+
+class ConfigError(ValueError):
+    """A user mistake in a config file or override; ``str()`` is one line."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Where shapes come from and how they are split and bucketed."""
+
+    source: str = "synthetic"          # "synthetic": generated on the fly; "files": a chair_hier/ dir
+    dir: str | None = None             # files: the data dir; synthetic: the cache dir (None: RUN_DIR/data)
+    n: int = 4000                      # synthetic: number of shapes (all splits)
+    seed: int = 0                      # synthetic: generator seed
+    n_parts: int | None = None         # synthetic: aim for about this many leaves (None: natural chairs)
+    train_split: str = "train.txt"     # split list file names inside the data dir
+    val_split: str = "val.txt"
+    test_split: str = "test.txt"
+    bucket_sizes: tuple[int, ...] = (16, 24, 32, 48, 64)  # node-count buckets, one compiled step each
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation, schedule, logging and checkpointing (StructureNet's defaults)."""
+
+    seed: int = 3124256514             # StructureNet's default seed
+    epochs: int = 30
+    batch_size: int = 32
+    lr: float = 1e-3
+    lr_decay_by: float = 0.9           # multiply the learning rate by this ...
+    lr_decay_every: int = 500          # ... every this many optimizer steps (StepLR)
+    weight_decay: float = 1e-5
+    checkpoint_every: int = 500        # optimizer steps between checkpoints (and one at the end)
+    keep_checkpoints: int = 5          # newest checkpoints kept; 0 keeps all
+    log_every: int = 10                # optimizer steps per metrics.csv row (means over the interval)
+    max_steps: int | None = None       # stop after this many optimizer steps in total
+    progress: bool = True              # tqdm bar on stderr (only when it is a terminal)
+    tensorboard: bool = True           # also log to TensorBoard when tensorboardX is importable
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """A whole run's configuration; ``model`` is a ``ModelConfig``."""
+
+    data: DataConfig
+    model: Any
+    train: TrainConfig
+    path: str | None = dataclasses.field(default=None, compare=False)  # the file it came from
+
+
+# Keys that may differ between a run's saved config and a resumed run.
+RESUMABLE_KEYS = frozenset({"train.epochs", "train.max_steps", "train.progress", "train.tensorboard",
+                            "train.checkpoint_every", "train.keep_checkpoints"})
+
+
+# ----------------------------------------------------------------------------- YAML
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e-3`` (no dot) as a float, as YAML 1.2 does."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                  |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                  |\.[0-9_]+(?:[eE][-+][0-9]+)?
+                  |[-+]?\.(?:inf|Inf|INF)
+                  |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
+def _parse_yaml(text: str, source: str) -> Any:
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ConfigError(f"{source}: YAML syntax error{where}: {problem}") from None
+
+
+# ----------------------------------------------------------------------------- schema
+
+def _model_config_class():
+    from jaxstruct.model.vae import ModelConfig
+
+    return ModelConfig
+
+
+def _section_fields(section: str) -> dict[str, Any]:
+    """key → type hint of one section."""
+    cls = {"data": DataConfig, "train": TrainConfig}.get(section) or _model_config_class()
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _type_name(hint: Any) -> str:
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join([_type_name(a) for a in args] + ["null"])
+    if origin in (tuple, list):
+        return f"a list of {_type_name(args[0])}s" if args else "a list"
+    return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}.get(hint, str(hint))
+
+
+def _coerce(value: Any, hint: Any) -> Any:
+    """``value`` converted to ``hint``; raises TypeError when it does not fit."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in typing.get_args(hint):
+            return None
+        for arg in typing.get_args(hint):
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg)
+            except TypeError:
+                pass
+        raise TypeError
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise TypeError
+        item = typing.get_args(hint)[0] if typing.get_args(hint) else Any
+        items = [v if item is Any else _coerce(v, item) for v in value]
+        return tuple(items) if origin is tuple else items
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise TypeError
+    if hint is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise TypeError
+    if hint is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise TypeError
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        raise TypeError
+    return value
+
+
+def _apply(sections: dict[str, dict], dotted: str, value: Any, source: str) -> None:
+    """Set ``sections[section][key] = value`` after checking the key and the value's type."""
+    section, _, key = dotted.partition(".")
+    if section not in SECTIONS:
+        raise ConfigError(f"{source}: unknown section '{section}' (expected one of {', '.join(SECTIONS)})")
+    fields = _section_fields(section)
+    if key not in fields:
+        raise ConfigError(f"{source}: unknown key '{dotted}'")
+    try:
+        sections[section][key] = _coerce(value, fields[key])
+    except TypeError:
+        raise ConfigError(f"{source}: '{dotted}' must be {_type_name(fields[key])} (got {value!r})") from None
+
+
+# ----------------------------------------------------------------------------- load / save
+
+def default_config() -> RunConfig:
+    """The embedded default (identical to ``configs/synthetic_chair.yaml``)."""
+    return RunConfig(data=DataConfig(), model=_model_config_class()(), train=TrainConfig())
+
+
+def config_to_dict(config: RunConfig) -> dict[str, dict]:
+    """Plain nested dict (lists for tuples), the layout of a config file."""
+
+    def plain(v):
+        return [plain(x) for x in v] if isinstance(v, (list, tuple)) else v
+
+    model = config.model.to_dict() if hasattr(config.model, "to_dict") else dataclasses.asdict(config.model)
+    return {"data": {k: plain(v) for k, v in dataclasses.asdict(config.data).items()},
+            "model": {k: plain(v) for k, v in model.items()},
+            "train": {k: plain(v) for k, v in dataclasses.asdict(config.train).items()}}
+
+
+def config_from_dict(data: Any, source: str = "<dict>", overrides: list[str] = ()) -> RunConfig:
+    """Build and validate a config from a nested dict plus ``section.key=value`` overrides."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: the top level must be a mapping with sections {', '.join(SECTIONS)}")
+    sections: dict[str, dict] = {s: {} for s in SECTIONS}
+    for section, body in data.items():
+        if section not in SECTIONS:
+            raise ConfigError(f"{source}: unknown section '{section}' (expected one of {', '.join(SECTIONS)})")
+        if body is None:
+            continue
+        if not isinstance(body, dict):
+            raise ConfigError(f"{source}: section '{section}' must be a mapping")
+        for key, value in body.items():
+            _apply(sections, f"{section}.{key}", value, source)
+    for text in overrides:
+        dotted, value = parse_override(text)
+        _apply(sections, dotted, value, f"override '{text}'")
+    model_cls = _model_config_class()
+    config = RunConfig(data=DataConfig(**sections["data"]),
+                       model=_build_model_config(model_cls, sections["model"], source),
+                       train=TrainConfig(**sections["train"]),
+                       path=None if source.startswith(("<", "override")) else source)
+    validate_config(config, source)
+    return config
+
+
+def _build_model_config(model_cls, values: dict, source: str):
+    base = model_cls().to_dict() if hasattr(model_cls, "to_dict") else dataclasses.asdict(model_cls())
+    merged = {**base, **values}
+    try:
+        return model_cls.from_dict(merged) if hasattr(model_cls, "from_dict") else model_cls(**merged)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{source}: model: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"train.lr=1e-4"`` → ``("train.lr", 0.0001)``; the value is parsed as YAML."""
+    dotted, sep, raw = text.partition("=")
+    dotted = dotted.strip()
+    if not sep or "." not in dotted or not dotted.replace(".", "").replace("_", "").isalnum():
+        raise ConfigError(f"override '{text}': expected section.key=value (e.g. train.lr=1e-4)")
+    return dotted, _parse_yaml(raw, f"override '{text}'") if raw.strip() else None
+
+
+def load_config(path: str | os.PathLike | None, overrides: list[str] = ()) -> RunConfig:
+    """Read a YAML config (None: the embedded default) and apply overrides."""
+    if path is None:
+        return config_from_dict({}, "<default config>", overrides)
+    source = os.fspath(path)
+    try:
+        with open(source, encoding="utf-8") as f:
+            text = f.read()
+    except OSError as e:
+        raise ConfigError(f"{source}: cannot read config ({e.strerror or e})") from None
+    return config_from_dict(_parse_yaml(text, source), source, overrides)
+
+
+def resolve_config_path(name_or_path: str, search_dir: str = "configs") -> str:
+    """A config path; a bare name such as ``smoke`` also finds ``configs/smoke.yaml``."""
+    if os.path.exists(name_or_path):
+        return name_or_path
+    candidate = os.path.join(search_dir, f"{name_or_path}.yaml")
+    if os.sep not in name_or_path and os.path.exists(candidate):
+        return candidate
+    return name_or_path
+
+
+def save_config(config: RunConfig, path: str | os.PathLike) -> None:
+    """Write the config as YAML (atomic replace)."""
+    path = os.fspath(path)
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w", encoding="utf-8") as f:
+        yaml.safe_dump(config_to_dict(config), f, sort_keys=False, default_flow_style=None)
+    os.replace(tmp, path)
+
+
+def config_differences(a: RunConfig, b: RunConfig) -> list[str]:
+    """Dotted keys whose values differ between two configs."""
+    da, db = config_to_dict(a), config_to_dict(b)
+    return [f"{s}.{k}" for s in SECTIONS for k in da[s] if da[s][k] != db[s].get(k)]
+
+
+def validate_config(config: RunConfig, source: str) -> None:
+    """Range checks beyond types; raises ``ConfigError``."""
+    data, train = config.data, config.train
+    checks = [
+        (data.source in DATA_SOURCES, "data.source", f"must be one of {', '.join(DATA_SOURCES)}"),
+        (data.source != "files" or bool(data.dir), "data.dir", "must name the data directory when data.source is files"),
+        (data.n >= 3, "data.n", "must be at least 3 (one shape per split)"),
+        (data.n_parts is None or 4 <= data.n_parts <= 80, "data.n_parts", "must be between 4 and 80"),
+        (all(b > 0 for b in data.bucket_sizes), "data.bucket_sizes", "must be positive"),
+        (list(data.bucket_sizes) == sorted(set(data.bucket_sizes)), "data.bucket_sizes", "must be increasing"),
+        (train.epochs >= 1, "train.epochs", "must be at least 1"),
+        (train.batch_size >= 1, "train.batch_size", "must be at least 1"),
+        (train.lr > 0, "train.lr", "must be positive"),
+        (0 < train.lr_decay_by <= 1, "train.lr_decay_by", "must be in (0, 1]"),
+        (train.lr_decay_every >= 1, "train.lr_decay_every", "must be at least 1"),
+        (train.weight_decay >= 0, "train.weight_decay", "must be non-negative"),
+        (train.checkpoint_every >= 1, "train.checkpoint_every", "must be at least 1"),
+        (train.keep_checkpoints >= 0, "train.keep_checkpoints", "must be non-negative"),
+        (train.log_every >= 1, "train.log_every", "must be at least 1"),
+        (train.max_steps is None or train.max_steps >= 1, "train.max_steps", "must be at least 1"),
+        (0 <= train.seed < 2 ** 63, "train.seed", "must be a non-negative 63-bit integer"),
+    ]
+    for ok, key, message in checks:
+        if not ok:
+            raise ConfigError(f"{source}: '{key}' {message}")

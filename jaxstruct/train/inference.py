@@ -1,0 +1,130 @@
+"""A trained model from a checkpoint, and what the CLI does with one: sample, reconstruct,
+interpolate (batched, padded to fixed shapes so each jitted function compiles once)."""
+
+from __future__ import annotations
+
+import os
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from jaxstruct.shape import Node
+from jaxstruct.train import checkpoint as ckpt
+from jaxstruct.train.config import RunConfig, config_from_dict, load_config
+
+DEFAULT_BATCH = 32
+
+
+class InferenceError(ValueError):
+    """A shape the model cannot take (e.g. more children than ``max_children``); one line."""
+
+
+class TrainedModel(NamedTuple):
+    config: RunConfig
+    params: dict
+    step: int
+    checkpoint: str            # the checkpoint directory
+    run_dir: str
+    sem: object                # jaxstruct.data.semantics.Semantics
+
+
+def load_trained(path: str) -> TrainedModel:
+    """The parameters of a run directory's newest checkpoint (or of a given checkpoint) and the
+    run's config. Raises ``CheckpointError`` / ``ConfigError`` (one line)."""
+    import jax
+
+    from jaxstruct.train.loop import CONFIG_FILE, load_model_semantics
+    from jaxstruct.train.step import init_train_state, make_optimizer
+
+    checkpoint_dir = ckpt.resolve_checkpoint(path)
+    run_dir = ckpt.run_dir_of(checkpoint_dir)
+    config_path = os.path.join(run_dir, CONFIG_FILE)
+    if os.path.isfile(config_path):
+        config = load_config(config_path)
+    else:
+        config = config_from_dict(ckpt.read_metadata(checkpoint_dir).get("config"), checkpoint_dir)
+    t = config.train
+    optimizer = make_optimizer(lr=t.lr, decay_every=t.lr_decay_every, decay_rate=t.lr_decay_by,
+                               weight_decay=t.weight_decay)
+    template = init_train_state(jax.random.key(0), config.model, optimizer)
+    state, meta = ckpt.load_pytree(checkpoint_dir, like=template)
+    return TrainedModel(config, state.params, int(meta.get("step", int(state.step))), checkpoint_dir,
+                        run_dir, load_model_semantics(config))
+
+
+def _chunks(n: int, size: int):
+    for start in range(0, n, size):
+        yield start, min(start + size, n)
+
+
+def sample_trees(model: TrainedModel, n: int, seed: int = 0, batch_size: int = DEFAULT_BATCH) -> list[Node]:
+    """``n`` hierarchies decoded from z ~ N(0, I) of shape (n, feature_size) drawn with ``seed``."""
+    import jax
+
+    z = np.asarray(jax.random.normal(jax.random.key(seed), (n, model.config.model.feature_size)))
+    return decode_latents(model, z, batch_size)
+
+
+def decode_latents(model: TrainedModel, z: np.ndarray, batch_size: int = DEFAULT_BATCH) -> list[Node]:
+    """Free decoding of latents z (n, feature_size), in padded batches of ``batch_size``."""
+    import jax
+
+    from jaxstruct.model.vae import decode, decoded_to_trees
+
+    decode_jit = jax.jit(decode, static_argnums=2)
+    trees: list[Node] = []
+    for start, stop in _chunks(len(z), batch_size):
+        chunk = np.zeros((batch_size, z.shape[1]), np.float32)
+        chunk[: stop - start] = z[start:stop]
+        decoded = decode_jit(model.params, chunk, model.config.model)
+        trees += decoded_to_trees(decoded, model.sem)[: stop - start]
+    return trees
+
+
+def _batches_by_bucket(model: TrainedModel, trees: Sequence[Node], batch_size: int):
+    """``(indices, TreeBatch)`` pairs covering ``trees``, one spec per size bucket."""
+    from jaxstruct.data.batch import trees_to_batch
+    from jaxstruct.train.data import make_buckets
+    from jaxstruct.train.loop import base_spec
+
+    spec = base_spec(model.config, model.sem)
+    for bucket in make_buckets(list(trees), model.config.data.bucket_sizes, spec, min_count=1):
+        for start, stop in _chunks(len(bucket.indices), batch_size):
+            idx = list(bucket.indices[start:stop])
+            try:
+                batch = trees_to_batch([trees[i] for i in idx], bucket.spec, model.sem, batch_size=batch_size)
+            except ValueError as e:
+                raise InferenceError(str(e)) from None
+            yield idx, batch
+
+
+def reconstruct_trees(model: TrainedModel, trees: Sequence[Node], batch_size: int = DEFAULT_BATCH) -> list[Node]:
+    """Encode (posterior mean) and free-decode each tree; results in input order."""
+    from jaxstruct.model.vae import reconstruct
+
+    out: list[Node | None] = [None] * len(trees)
+    for idx, batch in _batches_by_bucket(model, trees, batch_size):
+        for i, tree in zip(idx, reconstruct(model.params, batch, model.config.model)):
+            out[i] = tree
+    return out
+
+
+def encode_trees(model: TrainedModel, trees: Sequence[Node], batch_size: int = DEFAULT_BATCH) -> np.ndarray:
+    """Posterior means, (len(trees), feature_size)."""
+    import jax
+
+    from jaxstruct.model.vae import encode
+
+    encode_jit = jax.jit(encode, static_argnums=2)
+    out = np.zeros((len(trees), model.config.model.feature_size), np.float32)
+    for idx, batch in _batches_by_bucket(model, trees, batch_size):
+        mu, _ = encode_jit(model.params, batch, model.config.model)
+        out[idx] = np.asarray(mu)[: len(idx)]
+    return out
+
+
+def interpolate_trees(model: TrainedModel, tree_a: Node, tree_b: Node, steps: int) -> list[Node]:
+    """Decodings of ``(1 - t) mu_a + t mu_b`` for ``steps`` values of t from 0 to 1."""
+    mu = encode_trees(model, [tree_a, tree_b], batch_size=2)
+    ts = np.linspace(0.0, 1.0, steps, dtype=np.float32)[:, None]
+    return decode_latents(model, (1.0 - ts) * mu[0] + ts * mu[1], batch_size=min(DEFAULT_BATCH, steps))

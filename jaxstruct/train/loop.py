@@ -1,0 +1,537 @@
+"""The training loop: ``train(config, run_dir, resume=False) -> summary``.
+
+A run directory holds
+
+* ``config.yaml`` — the configuration used (``jaxstruct.train.config`` layout);
+* ``metrics.csv`` — one row per ``train.log_every`` optimizer steps (``split=train``, means
+  over those steps) and one per epoch (``split=val``, the mean over all validation shapes);
+  columns ``split, epoch, step, lr, wall_s``, the loss terms of ``loss_fn`` (sorted), then
+  ``grad_norm`` (train rows) and ``skipped_updates`` (the NaN guard's running count);
+* ``checkpoints/step_<N>/`` — every ``train.checkpoint_every`` steps, on SIGINT/SIGTERM and at
+  the end (``jaxstruct.train.checkpoint`` format): the ``TrainState`` and, as metadata, the
+  position in the epoch, the state of the numpy Generator that orders the data, and the
+  partial sums of the pending metrics row;
+* ``summary.json`` — what ``train`` returns; ``tb/`` — TensorBoard scalars when
+  ``tensorboardX`` is importable.
+
+Resuming replays the epoch's batch plan from the saved Generator state and skips the batches
+already done, so a resumed run ends with the same parameters, bit for bit, as one that was
+never interrupted (on the same machine and software).
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import math
+import os
+import signal
+import sys
+import time
+from typing import Callable, NamedTuple, Sequence
+
+import numpy as np
+
+from jaxstruct.train import checkpoint as ckpt
+from jaxstruct.train import data as tdata
+from jaxstruct.train.config import (RESUMABLE_KEYS, RunConfig, config_differences, config_to_dict,
+                                    load_config, save_config)
+
+CONFIG_FILE = "config.yaml"
+METRICS_FILE = "metrics.csv"
+SUMMARY_FILE = "summary.json"
+LEADING_COLUMNS = ("split", "epoch", "step", "lr", "wall_s")
+TRAILING_COLUMNS = ("skipped_updates",)
+
+
+class TrainError(ValueError):
+    """A user mistake that stops training before it starts; ``str()`` is one line."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGINT / SIGTERM: a checkpoint was saved; ``str()`` says where and how to resume."""
+
+
+class Position(NamedTuple):
+    """Where the loop is, as saved in a checkpoint's metadata."""
+
+    epoch: int                 # 0-based epoch in progress
+    batch_in_epoch: int        # batches of this epoch already trained on
+    epoch_rng_state: dict      # data-order Generator state at the start of this epoch
+    metrics_rows: int          # data rows of metrics.csv written so far
+    pending: dict              # metric name -> sum over the steps since the last train row
+    pending_steps: int
+    last_val_step: int         # optimizer step of the latest validation row (-1: none)
+
+
+# ----------------------------------------------------------------------------- small helpers
+
+def learning_rate(config: RunConfig, n_updates: int) -> float:
+    """StructureNet's StepLR: ``lr * lr_decay_by ** (n_updates // lr_decay_every)``."""
+    t = config.train
+    return t.lr * t.lr_decay_by ** (n_updates // t.lr_decay_every)
+
+
+# progress-bar name -> summed loss terms (StructureNet's console columns)
+PROGRESS_TERMS = {"loss": ("total",), "box": ("box",), "struct": ("leaf", "exists", "semantic"),
+                  "edge": ("edge_exists",), "kl": ("kldiv",)}
+
+
+def running_losses(running: dict[str, float], values: dict[str, float], decay: float = 0.9) -> dict[str, float]:
+    """Exponential moving averages of a few loss terms for the progress bar (non-finite values,
+    from skipped steps, are left out)."""
+    out = dict(running)
+    for short, names in PROGRESS_TERMS.items():
+        if not all(n in values for n in names):
+            continue
+        value = sum(values[n] for n in names)
+        if math.isfinite(value):
+            out[short] = value if short not in out else decay * out[short] + (1 - decay) * value
+    return out
+
+
+def _mean_rows(rows: Sequence[dict], weights: Sequence[float] | None = None) -> dict[str, float]:
+    weights = np.ones(len(rows)) if weights is None else np.asarray(weights, float)
+    return {k: float(np.dot([r[k] for r in rows], weights) / weights.sum()) for k in rows[0]}
+
+
+def _host_metrics(metrics: dict) -> dict[str, float]:
+    import jax
+
+    return {k: float(v) for k, v in jax.device_get(metrics).items()}
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM set a flag that the loop checks between steps (a second signal aborts)."""
+
+    def __init__(self):
+        self.signal_name: str | None = None
+        self._previous: dict = {}
+
+    def __enter__(self):
+        try:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        except ValueError:  # not the main thread: no graceful stop
+            self._previous.clear()
+        return self
+
+    def _handle(self, signum, frame):
+        self.signal_name = signal.Signals(signum).name
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        return False
+
+
+class _MetricsLog:
+    """metrics.csv (append-only, truncated to a checkpoint's row count on resume) and TensorBoard."""
+
+    def __init__(self, run_dir: str, keep_rows: int | None, tensorboard: bool):
+        self.path = os.path.join(run_dir, METRICS_FILE)
+        self.columns: list[str] | None = None
+        self.rows = 0
+        if keep_rows is not None and os.path.isfile(self.path):
+            with open(self.path, newline="", encoding="utf-8") as f:
+                reader = csv.reader(f)
+                header = next(reader, None)
+                kept = [row for _, row in zip(range(keep_rows), reader)]
+            if header:
+                self.columns = header
+                self._rewrite(kept)
+                self.rows = len(kept)
+        elif os.path.exists(self.path):
+            os.remove(self.path)
+        self.writer = _open_tensorboard(os.path.join(run_dir, "tb")) if tensorboard else None
+
+    def _rewrite(self, rows: list[list[str]]) -> None:
+        tmp = f"{self.path}.tmp{os.getpid()}"
+        with open(tmp, "w", newline="", encoding="utf-8") as f:
+            writer = csv.writer(f)
+            writer.writerow(self.columns)
+            writer.writerows(rows)
+        os.replace(tmp, self.path)
+
+    def write(self, values: dict) -> None:
+        if self.columns is None:
+            names = sorted(k for k in values if k not in LEADING_COLUMNS + TRAILING_COLUMNS)
+            self.columns = list(LEADING_COLUMNS) + names + list(TRAILING_COLUMNS)
+            self._rewrite([])
+        with open(self.path, "a", newline="", encoding="utf-8") as f:
+            csv.writer(f).writerow([_csv_value(values.get(c, "")) for c in self.columns])
+        self.rows += 1
+        if self.writer is not None:
+            for name, value in values.items():
+                if name not in ("split", "epoch", "step") and isinstance(value, (int, float)):
+                    self.writer.add_scalar(f"{values['split']}/{name}", value, values["step"])
+            self.writer.flush()
+
+    def last_rows(self) -> tuple[dict, dict]:
+        """The latest train and val rows already in the file (after a resume), as dicts."""
+        found: dict[str, dict] = {"train": {}, "val": {}}
+        if self.rows and os.path.isfile(self.path):
+            with open(self.path, newline="", encoding="utf-8") as f:
+                for row in csv.DictReader(f):
+                    found[row["split"]] = {k: _parse_csv_value(v) for k, v in row.items() if v != ""}
+        return found["train"], found["val"]
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def _csv_value(value) -> str:
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def _parse_csv_value(text: str):
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _open_tensorboard(log_dir: str):
+    """A SummaryWriter from tensorboardX (or torch), or None when neither is installed."""
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:
+            return None
+    return SummaryWriter(log_dir)
+
+
+def _progress_bar(total: int, initial: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, file=sys.stderr, unit="step", dynamic_ncols=True,
+                disable=not (enabled and sys.stderr.isatty()), leave=True)
+
+
+# ----------------------------------------------------------------------------- batches
+
+class Prepared(NamedTuple):
+    """A split encoded once: one single-shape TreeBatch per tree, grouped into buckets."""
+
+    trees: list
+    rows: list                 # TreeBatch with batch axis 1, per tree
+    buckets: list              # tdata.Bucket, indices into trees
+    padding: list              # per bucket: a TreeBatch row with shape_valid False
+
+
+def _encode_split(trees: list, buckets: list, sem, split: str) -> Prepared:
+    """Encode every tree with its bucket's spec (a tree the spec cannot hold fails here, naming it)."""
+    from jaxstruct.data.batch import trees_to_batch
+
+    rows: list = [None] * len(trees)
+    padding = []
+    for bucket in buckets:
+        for i in bucket.indices:
+            try:
+                rows[i] = trees_to_batch([trees[i]], bucket.spec, sem)
+            except ValueError as e:
+                raise TrainError(f"{split} shape {i}: {e}") from None
+        padding.append(_slice_rows(trees_to_batch([trees[bucket.indices[0]]], bucket.spec, sem, batch_size=2), 1))
+    return Prepared(trees, rows, list(buckets), padding)
+
+
+def _slice_rows(batch, start: int):
+    return type(batch)(*(a[start:start + 1] for a in batch))
+
+
+def assemble_batch(prepared: Prepared, planned: tdata.PlannedBatch, batch_size: int):
+    """A TreeBatch of exactly ``batch_size`` shapes: the planned trees then padding."""
+    parts = [prepared.rows[i] for i in planned.indices]
+    parts += [prepared.padding[planned.bucket]] * (batch_size - len(parts))
+    return type(parts[0])(*(np.concatenate(fields) for fields in zip(*parts)))
+
+
+# ----------------------------------------------------------------------------- setup
+
+class _Setup(NamedTuple):
+    data_dir: str
+    sem: object
+    train: Prepared
+    val: Prepared
+    optimizer: object
+    train_step: Callable
+    eval_step: Callable
+    initial_state: object
+
+
+def base_spec(config: RunConfig, sem):
+    """The TreeSpec sizes fixed by the model (children per node, semantics)."""
+    from jaxstruct.data.batch import TreeSpec
+
+    return TreeSpec(max_children=config.model.max_children, max_depth=config.model.max_depth,
+                    n_semantics=sem.n_semantics)
+
+
+def load_model_semantics(config: RunConfig):
+    from jaxstruct.data.semantics import load_semantics
+
+    try:
+        sem = load_semantics(config.model.semantics_path)
+    except (OSError, ValueError) as e:
+        raise TrainError(f"model.semantics_path: {e}") from None
+    if sem.n_semantics != config.model.n_semantics:
+        raise TrainError(f"model.n_semantics is {config.model.n_semantics} but the semantics table "
+                         f"has {sem.n_semantics} ids")
+    return sem
+
+
+def _setup(config: RunConfig, run_dir: str) -> _Setup:
+    import jax
+
+    from jaxstruct.train.step import init_train_state
+
+    sem = load_model_semantics(config)
+    try:
+        data_dir = tdata.prepare_data_dir(config.data, run_dir)
+        _, train_trees = tdata.load_split_trees(data_dir, config.data.train_split)
+        _, val_trees = tdata.load_split_trees(data_dir, config.data.val_split)
+    except (tdata.DataError, ValueError) as e:
+        raise TrainError(str(e)) from None
+    if not train_trees or not val_trees:
+        raise TrainError(f"{data_dir}: the train and val splits must not be empty "
+                         f"({len(train_trees)} and {len(val_trees)} shapes)")
+    try:
+        buckets = tdata.make_buckets(train_trees + val_trees, config.data.bucket_sizes,
+                                     base_spec(config, sem), min_count=config.train.batch_size)
+    except tdata.DataError as e:
+        raise TrainError(str(e)) from None
+    n_train = len(train_trees)
+    train = _encode_split(train_trees, tdata.split_buckets(buckets, 0, n_train), sem, "train")
+    val = _encode_split(val_trees, tdata.split_buckets(buckets, n_train, n_train + len(val_trees)), sem, "val")
+    t = config.train
+    optimizer, train_step, eval_step = step_functions(config.model, t.lr, t.lr_decay_every,
+                                                      t.lr_decay_by, t.weight_decay)
+    state = init_train_state(jax.random.key(t.seed), config.model, optimizer)
+    return _Setup(data_dir, sem, train, val, optimizer, train_step, eval_step, state)
+
+
+@functools.lru_cache(maxsize=4)
+def step_functions(model_config, lr: float, decay_every: int, decay_rate: float, weight_decay: float):
+    """``(optimizer, train_step, eval_step)``, cached so that runs in one process (a resumed run,
+    tests) reuse the compiled steps."""
+    from jaxstruct.train.step import make_eval_step, make_optimizer, make_train_step
+
+    optimizer = make_optimizer(lr=lr, decay_every=decay_every, decay_rate=decay_rate, weight_decay=weight_decay)
+    return optimizer, make_train_step(model_config, optimizer), make_eval_step(model_config)
+
+
+def _start_position(config: RunConfig) -> Position:
+    rng = np.random.default_rng([config.train.seed, 1])
+    return Position(epoch=0, batch_in_epoch=0, epoch_rng_state=tdata.generator_state(rng),
+                    metrics_rows=0, pending={}, pending_steps=0, last_val_step=-1)
+
+
+def _check_run_dir(config: RunConfig, run_dir: str, resume: bool) -> str | None:
+    """The checkpoint to resume from (None: start fresh); raises TrainError."""
+    latest = ckpt.latest_checkpoint(run_dir)
+    saved_config = os.path.join(run_dir, CONFIG_FILE)
+    if not resume:
+        if latest is not None or os.path.exists(os.path.join(run_dir, METRICS_FILE)):
+            raise TrainError(f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out")
+        return None
+    if os.path.isfile(saved_config):
+        try:
+            previous = load_config(saved_config)
+        except ValueError as e:
+            raise TrainError(str(e)) from None
+        changed = [k for k in config_differences(previous, config) if k not in RESUMABLE_KEYS]
+        if changed:
+            raise TrainError(f"{run_dir}: the config differs from the run's {CONFIG_FILE} in "
+                             f"{', '.join(changed)} (resume with the saved config)")
+    return latest
+
+
+# ----------------------------------------------------------------------------- validation
+
+def validate(eval_step, params, prepared: Prepared, batch_size: int, seed: int) -> dict[str, float]:
+    """Mean loss terms over every shape of a split (batch means weighted by valid shapes).
+    The posterior samples use keys fixed by ``seed`` and the batch number."""
+    import jax
+
+    rows, weights = [], []
+    base_key = jax.random.key(seed)
+    for k, planned in enumerate(tdata.fixed_batches(prepared.buckets, batch_size)):
+        batch = assemble_batch(prepared, planned, batch_size)
+        rows.append(_host_metrics(eval_step(params, batch, jax.random.fold_in(base_key, k))))
+        weights.append(len(planned.indices))
+    return _mean_rows(rows, weights)
+
+
+# ----------------------------------------------------------------------------- the loop
+
+class _Run:
+    """The mutable side of a run: the TrainState, the loop position, the log and timings."""
+
+    def __init__(self, config: RunConfig, run_dir: str, setup: _Setup, state, position: Position,
+                 log: _MetricsLog, started: float):
+        self.config, self.run_dir, self.setup = config, run_dir, setup
+        self.state, self.position, self.log, self.started = state, position, log, started
+        self.last_train_row, self.last_val_row = log.last_rows()
+        self.compile_s: dict[int, float] = {}
+        self.steps_timed, self.time_in_steps = 0, 0.0
+        self.running: dict[str, float] = {}
+
+    @property
+    def step(self) -> int:
+        return int(self.state.step)
+
+    @property
+    def n_skipped(self) -> int:
+        return int(self.state.n_skipped)
+
+    def _row(self, split: str, values: dict[str, float], n_updates: int) -> dict:
+        return {"split": split, "epoch": self.position.epoch, "step": self.step,
+                "lr": learning_rate(self.config, n_updates), "wall_s": time.perf_counter() - self.started,
+                **values, "skipped_updates": self.n_skipped}
+
+    def train_on(self, planned: tdata.PlannedBatch, batch_number: int) -> dict[str, float]:
+        """One optimizer step on a planned batch, then the metrics bookkeeping."""
+        t = self.config.train
+        batch = assemble_batch(self.setup.train, planned, t.batch_size)
+        tick = time.perf_counter()
+        self.state, metrics = self.setup.train_step(self.state, batch)
+        values = _host_metrics(metrics)
+        elapsed = time.perf_counter() - tick
+        bucket_size = self.setup.train.buckets[planned.bucket].size
+        if bucket_size in self.compile_s:
+            self.steps_timed, self.time_in_steps = self.steps_timed + 1, self.time_in_steps + elapsed
+        else:
+            self.compile_s[bucket_size] = elapsed  # the first step of a bucket compiles it
+        values.pop("skipped", None)
+        pos = self.position
+        pending = {name: pos.pending.get(name, 0.0) + v for name, v in values.items()}
+        self.position = pos._replace(batch_in_epoch=batch_number + 1, pending=pending,
+                                     pending_steps=pos.pending_steps + 1)
+        if self.position.pending_steps >= t.log_every:
+            means = {n: total / self.position.pending_steps for n, total in pending.items()}
+            self.last_train_row = self._row("train", means, self.step - 1 - self.n_skipped)
+            self.log.write(self.last_train_row)
+            self.position = self.position._replace(metrics_rows=self.log.rows, pending={}, pending_steps=0)
+        self.running = running_losses(self.running, values)
+        return values
+
+    def validate(self) -> None:
+        t = self.config.train
+        val = validate(self.setup.eval_step, self.state.params, self.setup.val, t.batch_size, t.seed + 2)
+        self.last_val_row = self._row("val", val, self.step - self.n_skipped)
+        self.log.write(self.last_val_row)
+        self.position = self.position._replace(metrics_rows=self.log.rows, last_val_step=self.step)
+
+    def save(self, reason: str) -> str:
+        meta = {"position": self.position._asdict(), "epoch": self.position.epoch, "reason": reason,
+                "n_skipped": self.n_skipped, "config": config_to_dict(self.config)}
+        return ckpt.save_checkpoint(self.run_dir, self.step, self.state, meta, keep=self.config.train.keep_checkpoints)
+
+    def summary(self, checkpoint: str | None, resumed_step: int | None) -> dict:
+        t, setup = self.config.train, self.setup
+        timed = self.time_in_steps > 0
+        return {
+            "run_dir": self.run_dir, "data_dir": setup.data_dir, "steps": self.step,
+            "epochs_completed": self.position.epoch, "batches_per_epoch": batches_per_epoch(setup, t.batch_size),
+            "n_train": len(setup.train.trees), "n_val": len(setup.val.trees),
+            "buckets": [{"size": b.size, "n_train": len(b.indices)} for b in setup.train.buckets],
+            "skipped_updates": self.n_skipped, "resumed_from_step": resumed_step,
+            "final_train": self.last_train_row, "final_val": self.last_val_row, "checkpoint": checkpoint,
+            "compile_s": {str(k): v for k, v in self.compile_s.items()},
+            "steps_per_s": self.steps_timed / self.time_in_steps if timed else None,
+            "shapes_per_s": self.steps_timed * t.batch_size / self.time_in_steps if timed else None,
+            "wall_s": time.perf_counter() - self.started,
+        }
+
+
+def batches_per_epoch(setup: _Setup, batch_size: int) -> int:
+    return sum(math.ceil(len(b.indices) / batch_size) for b in setup.train.buckets)
+
+
+def _restore(setup: _Setup, config: RunConfig, checkpoint: str | None):
+    """``(state, position, resumed step or None)`` from a checkpoint, or the fresh start."""
+    if checkpoint is None:
+        return setup.initial_state, _start_position(config), None
+    try:
+        state, meta = ckpt.load_pytree(checkpoint, like=setup.initial_state)
+    except ckpt.CheckpointError as e:
+        raise TrainError(str(e)) from None
+    return state, Position(**meta["position"]), int(meta["step"])
+
+
+def _write_summary(run_dir: str, summary: dict) -> None:
+    tmp = os.path.join(run_dir, f"{SUMMARY_FILE}.tmp{os.getpid()}")
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(summary, f, indent=1)
+    os.replace(tmp, os.path.join(run_dir, SUMMARY_FILE))
+
+
+def train(config: RunConfig, run_dir: str, resume: bool = False, *,
+          on_step: Callable[[int], None] | None = None) -> dict:
+    """Train (or, with ``resume``, continue) a run in ``run_dir``; returns the summary dict.
+
+    ``on_step(step)`` is called after every optimizer step and its bookkeeping (hooks, tests).
+    Raises ``TrainError`` for user mistakes and ``TrainingInterrupted`` after SIGINT/SIGTERM
+    (a checkpoint is saved first).
+    """
+    started = time.perf_counter()
+    run_dir = os.fspath(run_dir)
+    os.makedirs(run_dir, exist_ok=True)
+    resume_from = _check_run_dir(config, run_dir, resume)
+    save_config(config, os.path.join(run_dir, CONFIG_FILE))
+    setup = _setup(config, run_dir)
+    state, position, resumed_step = _restore(setup, config, resume_from)
+    log = _MetricsLog(run_dir, position.metrics_rows if resume_from is not None else None, config.train.tensorboard)
+    run = _Run(config, run_dir, setup, state, position, log, started)
+    t = config.train
+
+    def budget_left() -> bool:
+        return t.max_steps is None or run.step < t.max_steps
+
+    total_steps = batches_per_epoch(setup, t.batch_size) * t.epochs
+    total_steps = total_steps if t.max_steps is None else min(total_steps, t.max_steps)
+    bar = _progress_bar(total_steps, min(run.step, total_steps), t.progress)
+    checkpoint = resume_from
+    try:
+        with _StopFlag() as stop:
+            while run.position.epoch < t.epochs and budget_left():
+                rng = tdata.generator_from_state(run.position.epoch_rng_state)
+                plan = tdata.plan_epoch(setup.train.buckets, t.batch_size, rng)  # replays on resume
+                for k in range(run.position.batch_in_epoch, len(plan)):
+                    if not budget_left():
+                        break
+                    run.train_on(plan[k], k)
+                    bar.set_postfix({**{name: f"{v:.3f}" for name, v in run.running.items()},
+                                     "skipped": run.n_skipped}, refresh=False)
+                    bar.update(1)
+                    if run.step % t.checkpoint_every == 0:
+                        checkpoint = run.save("periodic")
+                    if on_step is not None:
+                        on_step(run.step)
+                    if stop.signal_name is not None:
+                        checkpoint = run.save(stop.signal_name)
+                        raise TrainingInterrupted(f"{stop.signal_name} at step {run.step}: checkpoint saved "
+                                                  f"to {checkpoint}; continue with --resume")
+                else:  # the epoch is complete
+                    run.validate()
+                    run.position = run.position._replace(epoch=run.position.epoch + 1, batch_in_epoch=0,
+                                                         epoch_rng_state=tdata.generator_state(rng))
+                    continue
+                break  # max_steps reached inside the epoch
+            if run.position.last_val_step != run.step:
+                run.validate()
+            checkpoint = run.save("final")
+    finally:
+        bar.close()
+        log.close()
+    summary = run.summary(checkpoint, resumed_step)
+    _write_summary(run_dir, summary)
+    return summary

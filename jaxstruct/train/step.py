@@ -1,0 +1,89 @@
+"""The jitted training and evaluation steps.
+
+StructureNet (code/train_box.py): Adam at lr 1e-3, StepLR every 500 steps by 0.9 (stepped
+per batch), the mean loss over a batch of 32 shapes. ``config.py`` defines
+``weight_decay=1e-5`` but ``train_box.py`` never passes it to Adam; here it is applied the
+way ``torch.optim.Adam(weight_decay=...)`` would (L2 added to the gradient before Adam).
+Pass ``weight_decay=0`` to match StructureNet's runs exactly.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxstruct.data.batch import TreeBatch
+from jaxstruct.model.vae import ExtraLoss, ModelConfig, init_params, loss_fn
+
+
+class TrainState(NamedTuple):
+    step: jax.Array  # () int32, steps attempted
+    params: dict
+    opt_state: optax.OptState
+    rng: jax.Array  # PRNG key for the posterior samples
+    n_skipped: jax.Array = jnp.zeros((), jnp.int32)  # steps skipped by the NaN guard
+
+
+def make_optimizer(lr: float = 1e-3, decay_every: int = 500, decay_rate: float = 0.9,
+                   weight_decay: float = 1e-5) -> optax.GradientTransformation:
+    """Adam with StructureNet's staircase schedule ``lr * decay_rate ** (step // decay_every)``."""
+    schedule = optax.exponential_decay(lr, transition_steps=decay_every, decay_rate=decay_rate,
+                                       staircase=True)
+    return optax.chain(optax.add_decayed_weights(weight_decay), optax.scale_by_adam(),
+                       optax.scale_by_learning_rate(schedule))
+
+
+def init_train_state(key: jax.Array, config: ModelConfig, optimizer: optax.GradientTransformation,
+                     params: dict | None = None) -> TrainState:
+    """A fresh state (new parameters unless ``params`` is given)."""
+    k_params, k_rng = jax.random.split(key)
+    params = init_params(k_params, config) if params is None else params
+    return TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=optimizer.init(params),
+                      rng=k_rng, n_skipped=jnp.zeros((), jnp.int32))
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = jax.tree.leaves(tree)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation,
+                    extra_loss: ExtraLoss | None = None
+                    ) -> Callable[[TrainState, TreeBatch], tuple[TrainState, dict[str, jax.Array]]]:
+    """``train_step(state, batch) -> (state, metrics)``, jitted.
+
+    A non-finite loss or gradient leaves params and optimizer state unchanged and counts in
+    ``state.n_skipped`` (``metrics["skipped"]`` is 1 for that step). Metrics: the loss
+    terms of ``loss_fn`` plus ``grad_norm`` and ``lr``-free ``skipped``.
+    """
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+    def train_step(state: TrainState, batch: TreeBatch) -> tuple[TrainState, dict[str, jax.Array]]:
+        rng, key = jax.random.split(state.rng)
+        (loss, metrics), grads = grad_fn(state.params, batch, key, config, extra_loss)
+        finite = jnp.isfinite(loss) & _all_finite(grads)
+        safe_grads = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
+        updates, new_opt_state = optimizer.update(safe_grads, state.opt_state, state.params)
+        new_params = optax.apply_updates(state.params, updates)
+        keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+        state = TrainState(step=state.step + 1, params=jax.tree.map(keep, new_params, state.params),
+                           opt_state=jax.tree.map(keep, new_opt_state, state.opt_state), rng=rng,
+                           n_skipped=state.n_skipped + (~finite).astype(jnp.int32))
+        metrics = dict(metrics, grad_norm=optax.global_norm(safe_grads),
+                       skipped=(~finite).astype(jnp.int32))
+        return state, metrics
+
+    return jax.jit(train_step)
+
+
+def make_eval_step(config: ModelConfig, extra_loss: ExtraLoss | None = None
+                   ) -> Callable[[dict, TreeBatch, jax.Array], dict[str, jax.Array]]:
+    """``eval_step(params, batch, key) -> metrics`` (the loss terms), jitted."""
+
+    def eval_step(params: dict, batch: TreeBatch, key: jax.Array) -> dict[str, jax.Array]:
+        return loss_fn(params, batch, key, config, extra_loss)[1]
+
+    return jax.jit(eval_step)

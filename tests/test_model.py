@@ -1,0 +1,410 @@
+"""The StructureNet box VAE: batching, losses, matching, training, sampling."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxstruct.data.batch import TreeSpec, batch_to_trees, bucket_by_size, fit_spec, trees_to_batch
+from jaxstruct.data.semantics import label_id, load_semantics
+from jaxstruct.io import load_shape, shape_from_dict, shape_to_dict
+from jaxstruct.model import boxes, losses
+from jaxstruct.model.decoder import match_children
+from jaxstruct.model.vae import ModelConfig, decode, decoded_to_trees, encode, init_params, reconstruct
+from jaxstruct.shape import Edge, Node, count_nodes, iter_nodes, make_box, make_leaf, make_node
+from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
+
+EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
+HAS_SYNTH = importlib.util.find_spec("jaxstruct.data.synth") is not None
+
+_encode = jax.jit(encode, static_argnums=2)
+
+
+# ----------------------------------------------------------------------------- shapes
+
+def _legs(xs, zs, height=0.5, top=-0.05, width=0.05):
+    return [make_leaf("leg", make_box((x, top - height / 2, z), (width, height, width))) for x in xs for z in zs]
+
+
+def simple_chair() -> Node:
+    """Four legs (TRANS / REF symmetric, exactly) and a stretcher; back and seat surfaces."""
+    legs = _legs((-0.25, 0.25), (-0.25, 0.25))
+    stretcher = make_leaf("bar_stretcher", make_box((0, -0.4, 0.25), (0.45, 0.04, 0.04)))
+    base = make_node("regular_leg_base", legs + [stretcher], edges=[
+        Edge(0, 2, "TRANS_SYM", (0.5, 0.0, 0.0)),
+        Edge(0, 1, "REF_SYM", (-0.25, -0.3, 0.0, 0.0, 0.0, 1.0)),
+        Edge(1, 4, "ADJ", (), dist=0.0),
+        Edge(4, 1, "ADJ", ()),
+    ])
+    seat = make_node("chair_seat", [make_node("seat_surface", [
+        make_leaf("seat_single_surface", make_box((0, 0, 0), (0.6, 0.08, 0.6)))])])
+    back = make_node("chair_back", [make_node("back_surface", [
+        make_leaf("back_single_surface", make_box((0, 0.35, -0.27), (0.6, 0.62, 0.06)))])])
+    return make_node("chair", [back, seat, make_node("chair_base", [base])], edges=[
+        Edge(0, 1, "ADJ", ()), Edge(1, 0, "ADJ", ()), Edge(1, 2, "ADJ", ()), Edge(2, 1, "ADJ", ())])
+
+
+def armchair() -> Node:
+    """The simple chair with two mirrored inner arms (a subtree symmetry and adjacency)."""
+    base = simple_chair()
+
+    def arm(x):
+        return make_node("chair_arm", [
+            make_leaf("arm_horizontal_bar", make_box((x, 0.25, 0.0), (0.06, 0.04, 0.5))),
+            make_leaf("arm_near_vertical_bar", make_box((x, 0.14, 0.2), (0.04, 0.18, 0.04)))],
+            edges=[Edge(0, 1, "ADJ", ())])
+
+    children = list(base.children) + [arm(-0.28), arm(0.28)]
+    edges = list(base.edges) + [Edge(3, 4, "REF_SYM", (0.0, 0.25, 0.1, 1.0, 0.0, 0.0)),
+                                Edge(1, 3, "ADJ", ()), Edge(3, 1, "ADJ", ())]
+    return make_node("chair", children, edges=edges)
+
+
+def star_chair(n_legs: int = 5) -> Node:
+    """A swivel chair: depth 6 (chair/chair_base/star_leg_base/star_leg_set/caster/wheel)."""
+    legs, casters, edges = [], [], []
+    for k in range(n_legs):
+        a = 2 * np.pi * k / n_legs
+        d = np.array([np.cos(a), 0.0, np.sin(a)])
+        side = np.array([-np.sin(a), 0.0, np.cos(a)])
+        legs.append(make_leaf("leg", make_box(0.15 * d + [0, -0.45, 0], (0.3, 0.04, 0.05), d, (0, 1, 0))))
+        casters.append(make_node("caster", [
+            make_leaf("wheel", make_box(0.3 * d + [0, -0.53, 0], (0.05, 0.05, 0.03), d, (0, 1, 0))),
+            make_leaf("caster_stem", make_box(0.3 * d + [0, -0.49, 0], (0.02, 0.04, 0.02), side, (0, 1, 0)))],
+            edges=[Edge(0, 1, "ADJ", ())]))
+    for k in range(1, n_legs):
+        angle = 2 * np.pi * k / n_legs
+        edges.append(Edge(0, k, "ROT_SYM", (0.0, -0.45, 0.0, 0.0, 1.0, 0.0, angle)))
+        edges.append(Edge(n_legs, n_legs + k, "ROT_SYM", (0.0, -0.5, 0.0, 0.0, 1.0, 0.0, angle)))
+    edges += [Edge(k, n_legs + k, "ADJ", ()) for k in range(n_legs)]
+    leg_set = make_node("star_leg_set", legs + casters, edges=edges)
+    column = make_leaf("central_support", make_box((0, -0.22, 0), (0.06, 0.42, 0.06)))
+    base = make_node("chair_base", [make_node("star_leg_base", [column, leg_set], edges=[Edge(0, 1, "ADJ", ())])])
+    seat = make_node("chair_seat", [make_node("seat_surface", [
+        make_leaf("seat_single_surface", make_box((0, 0, 0), (0.55, 0.08, 0.55)))])])
+    return make_node("chair", [seat, base], edges=[Edge(0, 1, "ADJ", ()), Edge(1, 0, "ADJ", ())])
+
+
+def shuffled(node: Node, rng: np.random.Generator) -> Node:
+    """The same tree with every child list permuted (edges remapped, edge order kept)."""
+    if node.is_leaf:
+        return node
+    perm = rng.permutation(len(node.children))  # new position p holds old child perm[p]
+    new_pos = np.argsort(perm)
+    children = tuple(shuffled(node.children[i], rng) for i in perm)
+    edges = tuple(e.__class__(int(new_pos[e.part_a]), int(new_pos[e.part_b]), e.type, e.params, e.dist, e.extra)
+                  for e in node.edges)
+    return node.replace(children=children, edges=edges)
+
+
+def _dicts(trees):
+    return [shape_to_dict(t) for t in trees]
+
+
+# ----------------------------------------------------------------------------- fixtures
+
+@pytest.fixture(scope="module")
+def sem():
+    return load_semantics()
+
+
+@pytest.fixture(scope="module")
+def trees():
+    """The real PartNet chair and the hand-built ones: the training set of the overfit test."""
+    return [load_shape(EXAMPLE), simple_chair(), armchair(), star_chair()]
+
+
+@pytest.fixture(scope="module")
+def spec(trees):
+    return fit_spec(trees, TreeSpec())
+
+
+@pytest.fixture(scope="module")
+def config(spec):
+    return ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth,
+                       decode_max_nodes=40, decode_level_width=6)
+
+
+@pytest.fixture(scope="module")
+def batch(trees, spec, sem):
+    return trees_to_batch(trees, spec, sem)
+
+
+@pytest.fixture(scope="module")
+def params(config):
+    return init_params(jax.random.key(0), config)
+
+
+@pytest.fixture(scope="module")
+def eval_step(config):
+    return make_eval_step(config)
+
+
+@pytest.fixture(scope="module")
+def trained(config, batch):
+    """A few hundred steps on the four shapes (shared by the overfit and sampling tests)."""
+    probe = lambda params, b, decoded: (0.0 * jnp.mean(decoded.node_box), {"probe": jnp.mean(decoded.node_box)})  # noqa: E731
+    optimizer = make_optimizer(lr=3e-3, weight_decay=0.0)
+    step = make_train_step(config.__class__(**dict(config.to_dict(), variational=False)), optimizer,
+                           extra_loss=probe)
+    state = init_train_state(jax.random.key(1), config, optimizer)
+    history = []
+    for _ in range(300):
+        state, metrics = step(state, batch)
+        history.append({k: float(v) for k, v in metrics.items()})
+    return state, history, step
+
+
+# ----------------------------------------------------------------------------- semantics
+
+def test_semantics_table_and_label_ids(sem):
+    assert sem.n_semantics == 58 and sem.names[1] == "chair" and sem.root_id == 1
+    assert sem.names[0] == "" and sem.kinds[23] == "subtypes"
+    assert label_id(sem, [], "chair") == 1
+    assert label_id(sem, ["chair", "chair_base", "regular_leg_base"], "leg") == 39
+    assert label_id(sem, ["chair", "chair_base", "star_leg_base", "star_leg_set"], "leg") == 29
+    assert label_id(sem, ["chair", "footrest"], "chair_base") == 54
+    # an ancestor the table does not know: the longest matching parent suffix wins
+    assert label_id(sem, ["chair", "chair_base", "extra_group", "regular_leg_base"], "leg") == 39
+    assert label_id(sem, ["chair", "chair_seat"], "seat_surface") == 50
+    with pytest.raises(ValueError, match="chair/chair_back/cushion"):
+        label_id(sem, ["chair", "chair_back"], "cushion")
+    assert sem.is_leaf_kind(39) and not sem.is_leaf_kind(34)
+
+
+# ----------------------------------------------------------------------------- batching
+
+def test_round_trip_real_and_hand_built(trees, spec, sem):
+    batch = trees_to_batch(trees, spec, sem, batch_size=6)
+    assert batch.node_box.shape == (6, spec.max_nodes, 12) and batch.node_box.dtype == np.float64
+    assert batch.shape_valid.tolist() == [True] * 4 + [False] * 2
+    assert _dicts(batch_to_trees(batch, sem)) == _dicts(trees)
+    # a roomier spec holds the same trees identically
+    roomy = spec._replace(max_nodes=spec.max_nodes + 7, level_width=spec.level_width + 2,
+                          max_edges=spec.max_edges + 5, max_depth=spec.max_depth + 1)
+    assert _dicts(batch_to_trees(trees_to_batch(trees, roomy, sem), sem)) == _dicts(trees)
+
+
+def test_batch_layout_of_example(sem):
+    chair = load_shape(EXAMPLE)
+    b = trees_to_batch([chair], fit_spec([chair]), sem)
+    assert b.node_exists.sum() == count_nodes(chair) == 13
+    assert b.node_parent[0, :4].tolist() == [-1, 0, 0, 0] and b.node_depth[0, 12] == 3
+    assert b.graph_node[0, 0, 0] == 0 and b.graph_children[0, 0, 0, :4].tolist() == [1, 2, 3, -1]
+    assert b.edge_exists.sum() == 40 and sorted(set(b.edge_type[0, b.edge_exists[0]])) == [0, 1, 2, 3]
+    # seat–base adjacency: the base is inner, so leaf boxes of both sides form a subtree term
+    assert b.sub_exists.sum() == 4 and not b.sub_is_sym[0, b.sub_exists[0]].any()
+
+
+@pytest.mark.skipif(not HAS_SYNTH, reason="jaxstruct.data.synth not present")
+def test_round_trip_synthetic_chairs(sem):
+    from jaxstruct.data.synth import generate_chair
+
+    chairs = [generate_chair(np.random.default_rng(seed)) for seed in range(12)]
+    spec = fit_spec(chairs, TreeSpec())
+    assert _dicts(batch_to_trees(trees_to_batch(chairs, spec, sem), sem)) == _dicts(chairs)
+
+
+def test_spec_limits_name_the_node(sem, spec):
+    leaf = lambda: make_leaf("leg", make_box((0, 0, 0), (0.1, 0.1, 0.1)))  # noqa: E731
+    wide = make_node("chair", [make_node("chair_base", [make_node("regular_leg_base", [leaf() for _ in range(11)])])])
+    with pytest.raises(ValueError, match=r"chair/chair_base\[0\]/regular_leg_base\[0\]: has 11 children"):
+        trees_to_batch([wide], spec._replace(max_nodes=64), sem)
+    deep = make_node("chair", [make_node("chair_base", [make_node("regular_leg_base", [leaf()])])])
+    with pytest.raises(ValueError, match=r"regular_leg_base\[0\]/leg\[0\]: at depth 3"):
+        trees_to_batch([deep], spec._replace(max_depth=3), sem)
+    unknown = make_node("chair", [make_node("chair_back", [make_leaf("cushion", leaf().box)])])
+    with pytest.raises(ValueError, match="chair/chair_back/cushion"):
+        trees_to_batch([unknown], spec, sem)
+    with pytest.raises(ValueError, match="max_nodes"):
+        trees_to_batch([star_chair()], spec._replace(max_nodes=10), sem)
+    with pytest.raises(ValueError, match=r"caster\[7\]: inner node number 3 at depth 4"):
+        trees_to_batch([star_chair()], spec._replace(level_width=2), sem)
+
+
+def test_bucket_by_size(trees):
+    sizes = [count_nodes(t) for t in trees]
+    buckets = bucket_by_size(trees, [16, 32])
+    assert buckets == {16: [i for i, n in enumerate(sizes) if n <= 16], 32: [i for i, n in enumerate(sizes) if n > 16]}
+    with pytest.raises(ValueError, match="more than the largest bucket size 8"):
+        bucket_by_size(trees, [8])
+
+
+# ----------------------------------------------------------------------------- geometry and losses
+
+def _random_boxes(rng, n):
+    axes = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]
+    return np.concatenate([rng.normal(size=(n, 3)) * 0.3, rng.uniform(0.05, 0.8, (n, 3)),
+                           axes[:, :, 0] * 2.0, axes[:, :, 1]], axis=1).astype(np.float32)
+
+
+def test_nearest_sample_matches_brute_force():
+    rng = np.random.default_rng(0)
+    a, b = jnp.asarray(_random_boxes(rng, 16)), jnp.asarray(_random_boxes(rng, 16))
+    points = jnp.concatenate([boxes.box_points(a), jnp.asarray(rng.normal(size=(16, 50, 3)), jnp.float32)], 1)
+    brute = jnp.min(boxes.squared_distances(points, boxes.box_points(b)), -1)
+    np.testing.assert_allclose(boxes.nearest_sample_squared(points, b), brute, rtol=1e-4, atol=1e-5)
+    grad = lambda f: jax.grad(lambda bb: jnp.sum(f(bb)))(b)  # noqa: E731
+    np.testing.assert_allclose(grad(lambda bb: boxes.nearest_sample_squared(points, bb)),
+                               grad(lambda bb: jnp.min(boxes.squared_distances(points, boxes.box_points(bb)), -1)),
+                               rtol=1e-3, atol=1e-3)
+
+
+def test_box_loss_zero_at_ground_truth_and_matching_recovers_permutation():
+    rng = np.random.default_rng(1)
+    gt = jnp.asarray(_random_boxes(rng, 10))
+    assert float(jnp.max(boxes.box_distance(gt, gt))) < 1e-6
+    assert float(jnp.max(boxes.anchor_distance(gt, gt))) < 1e-6
+    # the box loss ignores the box symmetries (axis sign flips)
+    flipped = gt.at[:, 6:12].multiply(-1.0)
+    assert float(jnp.max(boxes.box_distance(flipped, gt))) < 1e-6
+    assert float(jnp.max(boxes.anchor_distance(flipped, gt))) < 1e-6
+    assert float(jnp.min(boxes.box_distance(gt.at[:, 0].add(0.05), gt))) > 1e-4
+    holder = rng.permutation(10)  # slot s predicts ground-truth child holder[s] exactly
+    exists = jnp.arange(10) < 7  # children 7..9 are padding
+    gt_to_slot = np.asarray(match_children(gt[None], exists[None], gt[holder][None])[0])
+    np.testing.assert_array_equal(gt_to_slot[:7], np.argsort(holder)[:7])
+    assert sorted(gt_to_slot.tolist()) == list(range(10))
+
+
+@pytest.mark.parametrize("edge_type", [1, 2, 3])
+def test_symmetry_maps_carry_a_onto_b(edge_type):
+    rng = np.random.default_rng(2)
+    a = _random_boxes(rng, 1)[0]
+    if edge_type == 1:  # 72° about a tilted axis through a pivot
+        n = np.array([0.2, 1.0, 0.1]) / np.linalg.norm([0.2, 1.0, 0.1])
+        k = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
+        lin = np.eye(3) + np.sin(1.2566) * k + (1 - np.cos(1.2566)) * k @ k
+        shift = (np.eye(3) - lin) @ np.array([0.1, 0.0, 0.3])
+    elif edge_type == 2:
+        lin, shift = np.eye(3), np.array([0.5, 0.1, 0.0])
+    else:
+        d = np.array([1.0, 0.0, 0.0])
+        lin, shift = np.eye(3) - 2 * np.outer(d, d), np.zeros(3)
+        a[6:12] = [1, 0, 0, 0, 1, 0]  # an axis-aligned box reflects onto a box
+    affine = jnp.asarray(np.concatenate([lin, shift[:, None]], 1), jnp.float32)
+    b = boxes.map_box(affine, jnp.asarray(a))
+    found = boxes.symmetry_map(jnp.asarray(a), b, jnp.asarray(edge_type))
+    to_b, to_a = boxes.mapped_chamfer(found, jnp.asarray(a), b)
+    assert float(jnp.max(to_b)) < 1e-8 and float(jnp.max(to_a)) < 1e-8
+
+
+def test_sibling_losses_vanish_on_exact_ground_truth(sem):
+    chair = simple_chair()
+    b = trees_to_batch([chair], fit_spec([chair]), sem)
+    gt = jnp.asarray(b.node_box, jnp.float32)
+    fake = losses.TeacherForced(*([None] * 8))._replace(node_box=gt)
+    box_a, box_b, maps = losses.edge_maps(fake, b)
+    out = losses.sibling_losses(b, box_a, box_b, maps)
+    assert float(out["sym"][0]) < 1e-8  # the legs are exactly TRANS / REF symmetric
+    adj_edge = int(np.flatnonzero((b.edge_type[0] == 0) & (b.edge_graph[0] > 0) & b.edge_exists[0])[0])
+    moved = gt.at[0, b.edge_node_a[0, adj_edge], 0].add(-0.2)  # pull that leg away from the stretcher
+    far = losses.sibling_losses(b, *losses.edge_maps(fake._replace(node_box=moved), b))
+    assert float(far["adj"][0]) > float(out["adj"][0]) + 1e-2
+
+
+# ----------------------------------------------------------------------------- the model
+
+def test_shapes_and_dtypes(params, batch, config, eval_step):
+    mu, logvar = _encode(params, batch, config)
+    assert mu.shape == logvar.shape == (4, config.feature_size) and mu.dtype == jnp.float32
+    metrics = eval_step(params, batch, jax.random.key(0))
+    expected = {"box", "anchor", "leaf", "exists", "semantic", "edge_exists", "kldiv", "sym", "adj", "recon", "total"}
+    assert expected <= set(metrics) and all(np.isfinite(float(v)) for v in metrics.values())
+    assert metrics["total"].dtype == jnp.float32
+    assert abs(float(metrics["recon"] + metrics["kldiv"] - metrics["total"])) < 1e-3 * float(metrics["total"])
+
+
+def test_loss_invariant_to_child_order(params, trees, spec, sem, eval_step):
+    rng = np.random.default_rng(3)
+    original = eval_step(params, trees_to_batch(trees, spec, sem), jax.random.key(5))
+    for _ in range(2):
+        mixed = [shuffled(t, rng) for t in trees]
+        other = eval_step(params, trees_to_batch(mixed, spec, sem), jax.random.key(5))
+        for name in ("total", "box", "exists", "semantic", "edge_exists", "sym", "adj"):
+            np.testing.assert_allclose(float(other[name]), float(original[name]), rtol=2e-4, atol=1e-6, err_msg=name)
+
+
+def test_padding_shapes_are_ignored(params, trees, spec, sem, config, eval_step):
+    padded = trees_to_batch(trees[:2], spec, sem, batch_size=4)
+    garbage = trees_to_batch(trees[:2] + trees[2:], spec, sem)
+    garbage = garbage._replace(shape_valid=padded.shape_valid)  # rows 2, 3 hold data but are invalid
+    clean, dirty = eval_step(params, padded, jax.random.key(5)), eval_step(params, garbage, jax.random.key(5))
+    for name in clean:
+        np.testing.assert_allclose(float(dirty[name]), float(clean[name]), rtol=1e-5, err_msg=name)
+    mu, logvar = _encode(params, padded, config)
+    kl = -jnp.sum(1 + logvar - mu**2 - jnp.exp(logvar), axis=1)
+    np.testing.assert_allclose(float(clean["kldiv"]), 0.05 * float(jnp.mean(kl[:2])), rtol=1e-4)
+
+
+def test_nan_guard_skips_the_update(trained, config, batch):
+    state, _, step = trained
+    poisoned = batch._replace(node_box=np.where(batch.node_exists[..., None], np.nan, batch.node_box))
+    new_state, metrics = step(state, poisoned)
+    assert int(metrics["skipped"]) == 1 and int(new_state.n_skipped) == 1
+    assert int(new_state.step) == int(state.step) + 1
+    unchanged = jax.tree.map(lambda a, b: bool(jnp.all(a == b)), (state.params, state.opt_state),
+                             (new_state.params, new_state.opt_state))
+    assert all(jax.tree.leaves(unchanged))
+    newer, metrics = step(new_state, batch)
+    assert int(metrics["skipped"]) == 0 and int(newer.n_skipped) == 1
+    moved = jax.tree.map(lambda a, b: bool(jnp.all(a == b)), state.params, newer.params)
+    assert not all(jax.tree.leaves(moved))
+
+
+def test_config_dict_round_trip():
+    config = ModelConfig(feature_size=64, loss_weight_kldiv=0.1)
+    assert ModelConfig.from_dict(config.to_dict()) == config
+    assert ModelConfig().loss_weights() == {"box": 20.0, "anchor": 10.0, "leaf": 1.0, "exists": 1.0,
+                                            "semantic": 0.1, "edge_exists": 1.0, "kldiv": 0.05,
+                                            "sym": 1.0, "adj": 1.0}
+    with pytest.raises(ValueError, match="feature_sise"):
+        ModelConfig.from_dict({"feature_sise": 3})
+
+
+@pytest.mark.slow
+def test_overfit_drives_reconstruction_down(trained):
+    state, history, _ = trained
+    first = np.mean([h["recon"] for h in history[:5]])
+    last = np.mean([h["recon"] for h in history[-5:]])
+    assert last < first / 8, (first, last)
+    assert all(h["skipped"] == 0 for h in history)
+    assert "probe" in history[-1]  # the extra_loss hook reports its metrics
+
+
+def _check_valid(tree: Node, sem) -> None:
+    again = shape_from_dict(shape_to_dict(tree))  # raises on an invalid hierarchy
+    assert shape_to_dict(again) == shape_to_dict(tree)
+    for path, node in iter_nodes(tree):
+        assert np.all(node.box[3:6] > 0), path
+        x, y = node.box[6:9], node.box[9:12]
+        assert abs(np.linalg.norm(x) - 1) < 1e-9 and abs(np.dot(x, y)) < 1e-9, path
+        labels = [p.rsplit("[", 1)[0].rsplit("/", 1)[-1] for p in path.split("/")]
+        label_id(sem, labels[:-1], node.label)
+        for e in node.edges:
+            assert 0 <= e.part_a < len(node.children) and 0 <= e.part_b < len(node.children)
+
+
+@pytest.mark.slow
+def test_sampling_and_reconstruction_give_valid_hierarchies(trained, config, batch, sem, trees):
+    state, _, _ = trained
+    recon_config = config.__class__(**dict(config.to_dict(), variational=False))
+    recon = reconstruct(state.params, batch, recon_config)
+    assert len(recon) == 4
+    for tree in recon:
+        _check_valid(tree, sem)
+    # the overfit model reproduces the structure of what it was trained on
+    n_match = sum(count_nodes(r) == count_nodes(t) for r, t in zip(recon, trees))
+    assert n_match >= 2, [(count_nodes(r), count_nodes(t)) for r, t in zip(recon, trees)]
+    z = jax.random.normal(jax.random.key(7), (6, config.feature_size))
+    decoded = jax.jit(decode, static_argnums=2)(state.params, z, recon_config)
+    sampled = decoded_to_trees(decoded, sem)
+    assert len(sampled) == 6
+    for tree in sampled:
+        _check_valid(tree, sem)
+        assert count_nodes(tree) <= config.decode_max_nodes

@@ -1,0 +1,585 @@
+"""Training infrastructure: configs, checkpoints, the loop (resume is bit-exact), metrics, CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from jaxstruct.eval import metrics as M
+from jaxstruct.io import load_shape
+from jaxstruct.shape import Edge, count_nodes, make_box, make_leaf, make_node
+from jaxstruct.train import checkpoint as ckpt
+from jaxstruct.train import data as tdata
+from jaxstruct.train.config import ConfigError, config_to_dict, default_config, load_config
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIGS = os.path.join(REPO, "configs")
+EXAMPLE = os.path.join(REPO, "tests", "data", "partnet_chair_example.json")
+
+# A training run small enough for tests: tiny chairs, a tiny model, 2 epochs of 4 batches.
+TINY = ["data.n=48", "data.n_parts=5", "data.bucket_sizes=[16]",
+        "model.feature_size=8", "model.hidden_size=8", "model.decode_max_nodes=16", "model.decode_level_width=4",
+        "train.epochs=2", "train.batch_size=8", "train.checkpoint_every=3", "train.log_every=2",
+        "train.progress=false", "train.tensorboard=false"]
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def _cli(argv: list[str]) -> int:
+    from jaxstruct.cli import main
+
+    return main(argv)
+
+
+# ----------------------------------------------------------------------------- config
+
+def test_synthetic_chair_yaml_is_the_embedded_default():
+    assert load_config(os.path.join(CONFIGS, "synthetic_chair.yaml")) == default_config()
+    assert load_config(None) == default_config()
+    config = default_config()
+    assert (config.model.feature_size, config.model.hidden_size) == (256, 256)
+    t = config.train
+    assert (t.lr, t.lr_decay_by, t.lr_decay_every, t.weight_decay, t.batch_size) == (1e-3, 0.9, 500, 1e-5, 32)
+
+
+def test_partnet_and_smoke_configs_load():
+    partnet = load_config(os.path.join(CONFIGS, "partnet_chair.yaml"))
+    assert partnet.data.source == "files"
+    assert partnet.data.train_split == "train_no_other_less_than_10_parts.txt"
+    assert partnet.data.val_split == "val_no_other_less_than_10_parts.txt"
+    assert partnet.train.epochs == 200
+    smoke = load_config(os.path.join(CONFIGS, "smoke.yaml"))
+    assert smoke.data.source == "synthetic" and 100 <= smoke.data.n <= 1000
+
+
+def test_overrides_are_yaml_scalars_checked_against_the_schema():
+    config = load_config(os.path.join(CONFIGS, "smoke.yaml"),
+                         ["train.lr=1e-4", "data.bucket_sizes=[8, 24]", "model.feature_size=16",
+                          "train.max_steps=null", "train.max_steps=7", "model.variational=false",
+                          "train.weight_decay=0"])
+    assert config.train.lr == 1e-4 and isinstance(config.train.lr, float)
+    assert config.data.bucket_sizes == (8, 24)
+    assert config.model.feature_size == 16 and config.model.variational is False
+    assert config.train.max_steps == 7
+    assert config.train.weight_decay == 0.0 and isinstance(config.train.weight_decay, float)
+    assert config.data.n == 300  # untouched keys keep the file's values
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("train:\n  lrr: 1\n", "unknown key 'train.lrr'"),
+    ("optim:\n  lr: 1\n", "unknown section 'optim'"),
+    ("model:\n  feature_sise: 3\n", "unknown key 'model.feature_sise'"),
+    ("train:\n  lr: fast\n", "'train.lr' must be a number"),
+    ("train:\n  epochs: 1.5\n", "'train.epochs' must be an integer"),
+    ("train: [1, 2]\n", "section 'train' must be a mapping"),
+    ("train:\n  lr: [1\n", "YAML syntax error"),
+    ("data:\n  source: web\n", "'data.source' must be one of"),
+])
+def test_config_file_errors_name_the_file_and_key(tmp_path, text, expected):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message and expected in message, message
+
+
+@pytest.mark.parametrize("override, expected", [
+    ("train.lrr=1", "unknown key 'train.lrr'"),
+    ("lr=1", "expected section.key=value"),
+    ("train.batch_size=many", "'train.batch_size' must be an integer"),
+    ("train.batch_size=0", "'train.batch_size' must be at least 1"),
+])
+def test_override_errors_name_the_override(override, expected):
+    with pytest.raises(ConfigError) as info:
+        load_config(os.path.join(CONFIGS, "smoke.yaml"), [override])
+    assert "\n" not in str(info.value) and expected in str(info.value)
+    assert override in str(info.value) or "smoke.yaml" in str(info.value)
+
+
+def test_missing_config_file(tmp_path):
+    with pytest.raises(ConfigError, match="nope.yaml: cannot read config"):
+        load_config(tmp_path / "nope.yaml")
+
+
+def test_saved_config_round_trips(tmp_path):
+    from jaxstruct.train.config import save_config
+
+    config = load_config(os.path.join(CONFIGS, "smoke.yaml"), ["train.lr=3e-4"])
+    save_config(config, tmp_path / "config.yaml")
+    assert load_config(tmp_path / "config.yaml") == config
+    assert config_to_dict(load_config(tmp_path / "config.yaml")) == config_to_dict(config)
+
+
+# ----------------------------------------------------------------------------- checkpoints
+
+def _example_tree():
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    params = {"enc": {"w": jnp.arange(12.0).reshape(3, 4), "b": jnp.zeros(4)}, "dec": [jnp.ones(2), jnp.eye(2)]}
+    optimizer = optax.adam(1e-3)
+    state = optimizer.init(params)
+    state = optimizer.update(params, state, params)[1]
+    return {"step": jnp.asarray(5, jnp.int32), "params": params, "opt_state": state,
+            "rng": jax.random.key(7), "raw_rng": jax.random.PRNGKey(3), "count": 3, "scale": 0.5}
+
+
+def _leaves_equal(a, b) -> bool:
+    import jax
+
+    def host(x):
+        if hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return np.asarray(jax.random.key_data(x))
+        return np.asarray(x)
+
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return (jax.tree.structure(a) == jax.tree.structure(b) and len(la) == len(lb)
+            and all(host(x).dtype == host(y).dtype and np.array_equal(host(x), host(y)) for x, y in zip(la, lb)))
+
+
+def test_checkpoint_round_trip_is_exact(tmp_path):
+    tree = _example_tree()
+    rng = np.random.default_rng(11)
+    rng.random(3)
+    meta = {"position": {"epoch": 2, "rng": tdata.generator_state(rng)}, "note": "x"}
+    path = ckpt.save_checkpoint(tmp_path, 5, tree, meta)
+    assert os.path.basename(path) == "step_00000005"
+    assert sorted(os.listdir(path)) == [ckpt.ARRAYS_FILE, ckpt.TREE_FILE]
+    restored, restored_meta = ckpt.load_pytree(path, like=tree)
+    assert _leaves_equal(restored, tree)
+    assert restored_meta["step"] == 5 and restored_meta["note"] == "x"
+    again = tdata.generator_from_state(restored_meta["position"]["rng"])
+    assert np.array_equal(again.random(4), rng.random(4))
+    plain, _ = ckpt.load_pytree(path)  # without a template: nested dicts and lists
+    assert np.array_equal(plain["params"]["enc"]["w"], tree["params"]["enc"]["w"])
+    assert plain["count"] == 3 and plain["scale"] == 0.5
+
+
+def test_latest_checkpoint_keep_and_partial_writes(tmp_path):
+    tree = {"w": np.ones(3, np.float32)}
+    assert ckpt.latest_checkpoint(tmp_path) is None
+    for step in (3, 6, 9, 12):
+        ckpt.save_checkpoint(tmp_path, step, tree, {}, keep=2)
+    assert [s for s, _ in ckpt.list_checkpoints(tmp_path)] == [9, 12]
+    # an interrupted write (no tree.json yet) and a stray temporary directory are ignored
+    os.makedirs(tmp_path / "checkpoints" / "step_00000099")
+    os.makedirs(tmp_path / "checkpoints" / ".tmp-step_00000100-1")
+    assert ckpt.latest_checkpoint(tmp_path).endswith("step_00000012")
+    assert ckpt.resolve_checkpoint(tmp_path) == ckpt.latest_checkpoint(tmp_path)
+    assert ckpt.resolve_checkpoint(tmp_path / "checkpoints" / "step_00000009" / ckpt.TREE_FILE).endswith("step_00000009")
+
+
+def test_checkpoint_mismatch_is_one_line(tmp_path):
+    path = ckpt.save_checkpoint(tmp_path, 1, {"w": np.ones(3, np.float32)}, {})
+    with pytest.raises(ckpt.CheckpointError, match="shape"):
+        ckpt.load_pytree(path, like={"w": np.ones(4, np.float32)})
+    with pytest.raises(ckpt.CheckpointError, match="holds 1 arrays"):
+        ckpt.load_pytree(path, like={"w": np.ones(3, np.float32), "v": np.ones(1)})
+    os.makedirs(tmp_path / "empty")
+    with pytest.raises(ckpt.CheckpointError, match="no checkpoint here"):
+        ckpt.resolve_checkpoint(tmp_path / "empty")
+    with pytest.raises(ckpt.CheckpointError, match="no such file"):
+        ckpt.resolve_checkpoint(tmp_path / "missing")
+
+
+# ----------------------------------------------------------------------------- batch order
+
+def test_epoch_plan_is_seeded_and_covers_every_shape_once():
+    buckets = [tdata.Bucket(16, None, tuple(range(0, 13))), tdata.Bucket(24, None, tuple(range(13, 20)))]
+    plan = tdata.plan_epoch(buckets, 4, np.random.default_rng(1))
+    again = tdata.plan_epoch(buckets, 4, np.random.default_rng(1))
+    assert [p.indices.tolist() for p in plan] == [p.indices.tolist() for p in again]
+    assert sorted(np.concatenate([p.indices for p in plan]).tolist()) == list(range(20))
+    for p in plan:
+        assert set(p.indices.tolist()) <= set(buckets[p.bucket].indices) and len(p.indices) <= 4
+    assert len(plan) == 4 + 2
+
+
+def test_small_buckets_merge_upward():
+    merged = tdata.merge_small_buckets({8: [0], 16: [1, 2, 3], 24: [4], 32: [5]}, min_count=3)
+    assert merged == {16: [0, 1, 2, 3], 32: [4, 5]} or merged == {32: [0, 1, 2, 3, 4, 5]}
+    assert tdata.merge_small_buckets({8: [0, 1], 16: [2]}, min_count=2) == {16: [0, 1, 2]}
+    assert tdata.merge_small_buckets({8: [0, 1, 2]}, min_count=8) == {8: [0, 1, 2]}
+
+
+# ----------------------------------------------------------------------------- metrics
+
+def _unit_box(center, size=(1.0, 1.0, 1.0)):
+    return make_box(np.asarray(center, float), np.asarray(size, float))
+
+
+def _two_box_chair(offset=(0.0, 0.0, 0.0)):
+    offset = np.asarray(offset, float)
+    seat = make_leaf("seat_single_surface", _unit_box(offset + [0, 0.5, 0], (1.0, 0.1, 1.0)))
+    leg = make_leaf("leg", _unit_box(offset + [0, 0.0, 0], (0.1, 1.0, 0.1)))
+    return make_node("chair", [seat, leg], edges=[Edge(0, 1, "ADJ"), Edge(1, 0, "ADJ")])
+
+
+def test_point_cloud_chamfer_analytic_cases():
+    a = np.zeros((1, 3))
+    assert M.chamfer_distance(a, a + [0.3, 0.4, 0.0]) == pytest.approx(0.5)
+    # A = {0, 1} on a line, B = {0}: A→B mean (0 + 1) / 2, B→A 0; cd = 0.25
+    line = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    assert M.chamfer_distance(line, line[:1]) == pytest.approx(0.25)
+    cloud = np.random.default_rng(0).random((500, 3))
+    assert M.chamfer_distance(cloud, cloud) == 0.0
+
+
+def test_box_surface_samples_lie_on_faces_in_proportion_to_area():
+    box = _unit_box((1.0, 2.0, 3.0), (2.0, 1.0, 0.5))
+    points = M.sample_box_surface(box[None], 20000, np.random.default_rng(0)) - [1.0, 2.0, 3.0]
+    half = np.array([1.0, 0.5, 0.25])
+    on_face = np.isclose(np.abs(points), half, atol=1e-9)
+    assert np.all(on_face.sum(axis=1) >= 1) and np.all(np.abs(points) <= half + 1e-9)
+    areas = np.array([0.5, 1.0, 2.0])  # faces normal to x (1 x 0.5), y (2 x 0.5), z (2 x 1)
+    share = on_face.sum(axis=0) / len(points)
+    assert share == pytest.approx(areas / areas.sum(), abs=0.02)
+
+
+def test_box_set_chamfer_self_is_zero_and_translation_known():
+    chair = _two_box_chair()
+    assert M.chamfer_distance(M.shape_point_cloud(chair, 2048, 3), M.shape_point_cloud(chair, 2048, 3)) == 0.0
+    # tiny boxes (size 1e-4) moved far apart: every nearest neighbour is about |t| away
+    tiny = make_node("chair", [make_leaf("leg", _unit_box((0, 0, 0), (1e-4,) * 3))])
+    moved = make_node("chair", [make_leaf("leg", _unit_box((3.0, 4.0, 0), (1e-4,) * 3))])
+    cd = M.chamfer_distance(M.shape_point_cloud(tiny, 256, 0), M.shape_point_cloud(moved, 256, 0))
+    assert cd == pytest.approx(5.0, abs=2e-4)
+    # a unit cube against a copy moved along x by d (small): surface points off the overlap are
+    # d/2 away on average on the side faces... the exact value from the continuous limit is
+    # bounded by d; check the bound and the monotonic growth instead
+    cube = make_node("chair", [make_leaf("leg", _unit_box((0, 0, 0)))])
+    distances = [M.chamfer_distance(M.shape_point_cloud(cube, 2048, 1),
+                                    M.shape_point_cloud(make_node("chair", [make_leaf("leg", _unit_box((d, 0, 0)))]), 2048, 1))
+                 for d in (0.05, 0.1, 0.2)]
+    assert distances[0] < distances[1] < distances[2] < 0.2
+
+
+def test_reconstruction_scores_of_a_perfect_and_a_damaged_reconstruction():
+    gt = load_shape(EXAMPLE)
+    assert count_nodes(gt) == 13
+    perfect = M.reconstruction_scores([gt], [gt])[0]
+    assert perfect == {"chamfer": 0.0, "structure_distance": 0.0, "leaf_count_error": 0.0,
+                       "leaf_count_relative_error": 0.0, "edge_precision": 1.0, "edge_recall": 1.0}
+    # drop leg 3 of regular_leg_base and its symmetry edges (36 -> 18 among the legs)
+    base = gt.children[2].children[0]
+    assert base.label == "regular_leg_base" and len(base.children) == 4
+    kept_edges = tuple(e for e in base.edges if 3 not in (e.part_a, e.part_b))
+    damaged_base = base.replace(children=base.children[:3], edges=kept_edges)
+    damaged = gt.replace(children=(gt.children[0], gt.children[1],
+                                   gt.children[2].replace(children=(damaged_base,))))
+    scores = M.structure_scores(gt, damaged)
+    assert scores["structure_distance"] == pytest.approx(1 / 13)
+    assert scores["leaf_count_error"] == 1.0 and scores["leaf_count_relative_error"] == pytest.approx(1 / 6)
+    assert scores["edge_precision"] == 1.0
+    assert scores["edge_recall"] == pytest.approx((4 + 18) / 40)
+
+
+def test_structure_matching_follows_labels_and_boxes():
+    gt = _two_box_chair()
+    swapped = gt.replace(children=gt.children[::-1], edges=(Edge(0, 1, "ADJ"),))
+    scores = M.structure_scores(gt, swapped)
+    assert scores["structure_distance"] == 0.0
+    assert scores["edge_precision"] == 1.0 and scores["edge_recall"] == 0.5
+    relabelled = gt.replace(children=(gt.children[0], gt.children[1].replace(label="caster")))
+    assert M.structure_scores(gt, relabelled)["structure_distance"] == pytest.approx(2 / 3)
+
+
+def test_mmd_and_coverage_on_small_sets():
+    distances = np.array([[0.0, 1.0, 2.0],
+                          [1.0, 0.0, 2.0]])  # 2 samples x 3 references
+    assert M.minimum_matching_distance(distances) == pytest.approx((0 + 0 + 2) / 3)
+    assert M.coverage(distances) == pytest.approx(2 / 3)
+    assert M.coverage(np.array([[0.0, 1.0], [0.5, 1.0]])) == 0.5
+    refs = [_two_box_chair((x, 0, 0)) for x in (0.0, 2.0, 4.0)]
+    same = M.generation_scores(refs, refs, n_points=512)
+    assert same["coverage"] == 1.0 and same["mmd"] < 0.05
+    far = M.generation_scores([_two_box_chair((10.0, 0, 0))], refs, n_points=512)
+    assert far["coverage"] == pytest.approx(1 / 3) and far["mmd"] > 5.0
+
+
+# ----------------------------------------------------------------------------- training runs
+
+EXPECTED_COLUMNS = ["split", "epoch", "step", "lr", "wall_s", "adj", "anchor", "box", "edge_exists", "exists",
+                    "grad_norm", "kldiv", "leaf", "recon", "semantic", "sym", "total", "skipped_updates"]
+
+
+@pytest.fixture(scope="module")
+def tiny_config(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("data_cache")
+    return load_config(os.path.join(CONFIGS, "smoke.yaml"), TINY + [f"data.dir={cache}"])
+
+
+@pytest.fixture(scope="module")
+def reference_run(tiny_config, tmp_path_factory):
+    """One uninterrupted tiny run; its compiled steps are reused by every later run here."""
+    from jaxstruct.train.loop import train
+
+    run_dir = str(tmp_path_factory.mktemp("runs") / "reference")
+    return run_dir, train(tiny_config, run_dir)
+
+
+def _final_state(run_dir):
+    return ckpt.load_pytree(ckpt.latest_checkpoint(run_dir))[0]
+
+
+def _csv_rows(run_dir, drop=("wall_s",)):
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        return [{k: v for k, v in row.items() if k not in drop} for row in csv.DictReader(f)]
+
+
+def test_training_run_writes_config_checkpoints_and_summary(reference_run, tiny_config):
+    run_dir, summary = reference_run
+    assert load_config(os.path.join(run_dir, "config.yaml")) == tiny_config
+    assert summary["n_train"] == 38 and summary["batches_per_epoch"] == 5
+    assert summary["steps"] == 10 and summary["epochs_completed"] == 2
+    assert summary["skipped_updates"] == 0
+    assert [s for s, _ in ckpt.list_checkpoints(run_dir)] == [3, 6, 9, 10]
+    assert summary["checkpoint"] == ckpt.latest_checkpoint(run_dir)
+    with open(os.path.join(run_dir, "summary.json")) as f:
+        assert json.load(f)["steps"] == 10
+    assert np.isfinite(summary["final_train"]["total"]) and np.isfinite(summary["final_val"]["total"])
+    meta = ckpt.read_metadata(summary["checkpoint"])
+    assert meta["position"]["epoch"] == 2 and meta["reason"] == "final"
+
+
+def test_metrics_csv_columns_and_rows(reference_run, tiny_config):
+    run_dir, _ = reference_run
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        header = next(csv.reader(f))
+    assert header == EXPECTED_COLUMNS
+    rows = _csv_rows(run_dir, drop=())
+    train_rows = [r for r in rows if r["split"] == "train"]
+    val_rows = [r for r in rows if r["split"] == "val"]
+    assert [int(r["step"]) for r in train_rows] == [2, 4, 6, 8, 10]
+    assert [(int(r["epoch"]), int(r["step"])) for r in val_rows] == [(0, 5), (1, 10)]
+    assert all(float(r["lr"]) == tiny_config.train.lr for r in rows)
+    assert all(r["skipped_updates"] == "0" for r in rows)
+    assert all(r["grad_norm"] == "" for r in val_rows)
+    assert all(np.isfinite(float(r["total"])) for r in rows)
+
+
+def test_resume_after_a_kill_is_bit_exact(reference_run, tiny_config, tmp_path):
+    from jaxstruct.train.loop import train
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_step_4(step):
+        if step == 4:
+            raise Killed
+
+    run_dir = str(tmp_path / "killed")
+    with pytest.raises(Killed):
+        train(tiny_config, run_dir, on_step=kill_at_step_4)
+    assert [s for s, _ in ckpt.list_checkpoints(run_dir)] == [3]  # the last periodic one
+    summary = train(tiny_config, run_dir, resume=True)
+    assert summary["resumed_from_step"] == 3 and summary["steps"] == 10
+    assert _leaves_equal(_final_state(run_dir), _final_state(reference_run[0]))
+    assert _csv_rows(run_dir) == _csv_rows(reference_run[0])
+
+
+def test_resume_after_sigint_is_bit_exact(reference_run, tiny_config, tmp_path):
+    from jaxstruct.train.loop import TrainingInterrupted, train
+
+    def interrupt_at_step_7(step):
+        if step == 7:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    run_dir = str(tmp_path / "interrupted")
+    with pytest.raises(TrainingInterrupted, match="checkpoint saved"):
+        train(tiny_config, run_dir, on_step=interrupt_at_step_7)
+    assert ckpt.latest_checkpoint(run_dir).endswith("step_00000007")
+    train(tiny_config, run_dir, resume=True)
+    assert _leaves_equal(_final_state(run_dir), _final_state(reference_run[0]))
+    assert _csv_rows(run_dir) == _csv_rows(reference_run[0])
+    # resuming a finished run changes nothing
+    again = train(tiny_config, run_dir, resume=True)
+    assert again["steps"] == 10 and again["final_val"]["total"] == pytest.approx(float(_csv_rows(run_dir)[-1]["total"]))
+    assert _leaves_equal(_final_state(run_dir), _final_state(reference_run[0]))
+
+
+def test_run_directory_mistakes(reference_run, tiny_config):
+    from dataclasses import replace
+
+    from jaxstruct.train.loop import TrainError, train
+
+    run_dir, _ = reference_run
+    with pytest.raises(TrainError, match="already holds a run: pass --resume"):
+        train(tiny_config, run_dir)
+    changed = replace(tiny_config, train=replace(tiny_config.train, lr=0.5))
+    with pytest.raises(TrainError, match="differs .* in train.lr"):
+        train(changed, run_dir, resume=True)
+
+
+def test_nan_updates_are_skipped_and_counted(tiny_config, reference_run, tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from jaxstruct.train import loop
+
+    calls = {"n": 0}
+    real_assemble = loop.assemble_batch
+
+    def assemble_with_a_nan(prepared, planned, batch_size):
+        batch = real_assemble(prepared, planned, batch_size)
+        calls["n"] += 1
+        if calls["n"] == 2:  # the second training batch
+            box = batch.node_box.copy()
+            box[0, 0, 3] = np.nan
+            batch = batch._replace(node_box=box)
+        return batch
+
+    monkeypatch.setattr(loop, "assemble_batch", assemble_with_a_nan)
+    config = replace(tiny_config, train=replace(tiny_config.train, max_steps=4))
+    summary = loop.train(config, str(tmp_path / "nan"))
+    assert summary["skipped_updates"] == 1 and summary["steps"] == 4
+    rows = _csv_rows(str(tmp_path / "nan"))
+    assert [r["skipped_updates"] for r in rows if r["split"] == "train"] == ["1", "1"]
+    assert all(np.isfinite(float(r["total"])) for r in rows if r["split"] == "val")
+
+
+def test_tensorboard_scalars_when_a_writer_is_importable(tiny_config, reference_run, tmp_path, monkeypatch):
+    import sys
+    import types
+    from dataclasses import replace
+
+    from jaxstruct.train import loop
+
+    logged: list[tuple[str, float, int]] = []
+
+    class FakeWriter:  # stand-in for tensorboardX.SummaryWriter (not installed here)
+        def __init__(self, log_dir):
+            self.log_dir = log_dir
+
+        def add_scalar(self, tag, value, step):
+            logged.append((tag, value, step))
+
+        def flush(self):
+            pass
+
+        def close(self):
+            pass
+
+    monkeypatch.setitem(sys.modules, "tensorboardX", types.SimpleNamespace(SummaryWriter=FakeWriter))
+    config = replace(tiny_config, train=replace(tiny_config.train, max_steps=2, tensorboard=True))
+    loop.train(config, str(tmp_path / "tb"))
+    tags = {tag for tag, _, _ in logged}
+    assert {"train/total", "train/box", "train/lr", "val/total", "train/skipped_updates"} <= tags
+    assert {step for tag, _, step in logged if tag == "train/total"} == {2}
+
+
+# ----------------------------------------------------------------------------- CLI on a trained run
+
+def test_cli_sample_reconstruct_interpolate_write_loadable_json(reference_run, tmp_path, capsys):
+    run_dir, _ = reference_run
+    out = tmp_path / "samples"
+    assert _cli(["sample", "--checkpoint", run_dir, "--n", "3", "--seed", "1", "--out", str(out)]) == 0
+    files = sorted(os.listdir(out))
+    assert files == ["object-0000.json", "object-0001.json", "object-0002.json"]
+    for name in files:
+        assert load_shape(out / name).label == "chair"
+    data_dir = tdata.synthetic_data_dir(load_config(os.path.join(run_dir, "config.yaml")).data, run_dir)
+    test_ids = tdata.load_split_trees(data_dir, "test.txt")[0][:2]
+    paths = [os.path.join(data_dir, f"{i}.json") for i in test_ids]
+    assert _cli(["reconstruct", "--checkpoint", run_dir, *paths, "--out", str(tmp_path / "recon")]) == 0
+    assert sorted(os.listdir(tmp_path / "recon")) == sorted(f"{i}.json" for i in test_ids)
+    assert _cli(["interpolate", "--checkpoint", ckpt.latest_checkpoint(run_dir), *paths, "--steps", "3",
+                 "--out", str(tmp_path / "interp")]) == 0
+    assert sorted(os.listdir(tmp_path / "interp")) == ["interp-00.json", "interp-01.json", "interp-02.json"]
+    for name in os.listdir(tmp_path / "interp"):
+        load_shape(tmp_path / "interp" / name)
+    capsys.readouterr()
+
+
+def test_cli_eval_recon_and_gen(reference_run, tmp_path, capsys):
+    run_dir, _ = reference_run
+    recon_json = tmp_path / "recon.json"
+    assert _cli(["eval", "recon", "--checkpoint", run_dir, "--limit", "3", "--points", "256",
+                 "--out", str(recon_json)]) == 0
+    report = json.loads(recon_json.read_text())
+    assert report["n_shapes"] == 3 and len(report["per_shape"]) == 3
+    assert set(report["scores"]) == set(M.RECON_SCORE_NAMES)
+    assert report["scores"]["chamfer"] > 0 and 0 <= report["scores"]["edge_recall"] <= 1
+    assert "chamfer" in capsys.readouterr().out
+    samples = tmp_path / "samples"
+    assert _cli(["sample", "--checkpoint", run_dir, "--n", "4", "--out", str(samples)]) == 0
+    gen_json = tmp_path / "gen.json"
+    data_dir = report["data"]
+    assert _cli(["eval", "gen", "--samples", str(samples), "--data", data_dir, "--points", "256",
+                 "--out", str(gen_json)]) == 0
+    gen = json.loads(gen_json.read_text())
+    assert gen["n_samples"] == 4 and gen["n_references"] == 5
+    assert 0 < gen["coverage"] <= 1 and gen["mmd"] > 0
+    assert "coverage" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["train", "--config", "/nonexistent/x.yaml"], "x.yaml: cannot read config"),
+    (["train", "--config", os.path.join(CONFIGS, "smoke.yaml"), "train.lrr=1"], "unknown key 'train.lrr'"),
+    (["train", "--config", os.path.join(CONFIGS, "smoke.yaml"), "notanoverride"], "not an override"),
+    (["train", "--resume"], "--resume needs --out"),
+    (["train", "--config", os.path.join(CONFIGS, "partnet_chair.yaml"), "data.dir=/nonexistent/chair_hier",
+      "--out", "/tmp/jaxstruct-test-never"], "no such directory"),
+    (["sample", "--checkpoint", "/nonexistent/run", "--out", "/tmp/x"], "no such file or directory"),
+    (["sample", "--checkpoint", REPO, "--n", "0", "--out", "/tmp/x"], "--n must be at least 1"),
+    (["reconstruct", "--checkpoint", REPO, "/nonexistent.json", "--out", "/tmp/x"], "cannot read file"),
+    (["interpolate", "--checkpoint", REPO, EXAMPLE, EXAMPLE, "--steps", "1", "--out", "/tmp/x"], "--steps must be"),
+    (["eval", "recon", "--checkpoint", CONFIGS, "--out", "/tmp/x.json"], "no checkpoint here"),
+    (["eval", "gen", "--samples", "/nonexistent", "--data", CONFIGS, "--out", "/tmp/x.json"], "no such directory"),
+    (["eval", "gen", "--samples", CONFIGS, "--data", CONFIGS, "--out", "/tmp/x.json"], "no .json files"),
+    (["bench", "train", "--steps", "0"], "--steps must be at least 1"),
+])
+def test_cli_mistakes_exit_2_with_one_line(argv, expected, capsys):
+    assert _cli(argv) == 2
+    err = _one_line_error(capsys)
+    assert err.startswith(f"jaxstruct {argv[0]}: error: ") and expected in err, err
+
+
+def test_cli_train_refuses_an_existing_run(reference_run, capsys):
+    assert _cli(["train", "--config", os.path.join(CONFIGS, "smoke.yaml"), "--out", reference_run[0]]) == 2
+    assert "already holds a run" in _one_line_error(capsys)
+
+
+def test_cli_eval_gen_reports_a_broken_sample(tmp_path, capsys):
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "object-0000.json").write_text("{not json")
+    assert _cli(["eval", "gen", "--samples", str(tmp_path / "s"), "--data", CONFIGS, "--out", str(tmp_path / "g.json")]) == 2
+    assert "malformed JSON" in _one_line_error(capsys)
+
+
+# ----------------------------------------------------------------------------- slow end-to-end
+
+@pytest.mark.slow
+def test_smoke_config_trains_end_to_end(tmp_path, capsys):
+    run_dir = tmp_path / "smoke"
+    assert _cli(["train", "--config", os.path.join(CONFIGS, "smoke.yaml"), "--out", str(run_dir), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "checkpoint" in out
+    rows = _csv_rows(str(run_dir))
+    train_totals = [float(r["total"]) for r in rows if r["split"] == "train"]
+    assert train_totals[-1] < train_totals[0]
+    with open(run_dir / "summary.json") as f:
+        summary = json.load(f)
+    assert summary["epochs_completed"] == load_config(os.path.join(CONFIGS, "smoke.yaml")).train.epochs
+    assert summary["skipped_updates"] == 0
+
+
+@pytest.mark.slow
+def test_bench_train_reports_speed_and_the_recorded_baseline(capsys):
+    from jaxstruct.bench.train import PYTORCH_SHAPES_PER_S, measure
+
+    result = measure(batch_size=4, feature_size=8, steps=1, distinct=2)
+    assert result["compile_s"] > 0 and result["shapes_per_s"] > 0
+    assert result["baseline_shapes_per_s"] == PYTORCH_SHAPES_PER_S
+    assert "recorded" in result["baseline"]
+    assert result["speedup"] == pytest.approx(result["shapes_per_s"] / PYTORCH_SHAPES_PER_S)
