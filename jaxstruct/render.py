@@ -169,15 +169,15 @@ def _draw_interfaces(ax, interfaces: Sequence[np.ndarray]) -> None:
                                              edgecolors="#7a5a00", linewidths=0.8))
 
 
-def _draw_forces(ax, vertices, normals, normal_forces, max_length: float) -> bool:
-    """Draw the arrows; True if any was drawn."""
+def _draw_forces(ax, vertices, normals, normal_forces, max_length: float) -> tuple[bool, bool]:
+    """Draw the arrows; returns (any compression drawn, any tension drawn)."""
     tails, vectors, compression = force_arrows(vertices, normals, normal_forces, max_length)
     for mask, color in ((compression, COMPRESSION_COLOR), (~compression, TENSION_COLOR)):
         if mask.any():
             start, step = to_plot(tails[mask]), to_plot(vectors[mask])
             ax.quiver(start[:, 0], start[:, 1], start[:, 2], step[:, 0], step[:, 1], step[:, 2],
                       color=color, linewidth=1.3, arrow_length_ratio=0.25)
-    return bool(len(tails))
+    return bool(compression.any()), bool((~compression).any())
 
 
 def _frame_axes(ax, points: np.ndarray) -> None:
@@ -191,13 +191,15 @@ def _frame_axes(ax, points: np.ndarray) -> None:
     ax.set_axis_off()
 
 
-def _legend_handles(labels: Sequence[str], has_interfaces: bool, has_forces: bool, has_hover: bool) -> list:
+def _legend_handles(labels: Sequence[str], has_interfaces: bool, drawn_forces: tuple[bool, bool],
+                    has_hover: bool) -> list:
     handles = [Patch(facecolor=label_color(name), edgecolor="none", alpha=0.8, label=name)
                for name in dict.fromkeys(base_label(label) for label in labels)]
     if has_interfaces:
         handles.append(Patch(facecolor=INTERFACE_COLOR, edgecolor="#7a5a00", label="interface"))
-    if has_forces:
+    if drawn_forces[0]:
         handles.append(Line2D([], [], color=COMPRESSION_COLOR, lw=2, label="compression"))
+    if drawn_forces[1]:
         handles.append(Line2D([], [], color=TENSION_COLOR, lw=2, label="tension"))
     if has_hover:
         handles.append(Patch(facecolor="none", edgecolor=HOVER_COLOR, hatch="//", linestyle="--",
@@ -237,12 +239,12 @@ def render_png(path, boxes, labels, *, interfaces=(), vertices=None, normals=Non
         _draw_boxes(ax, corners, labels, hovering)
         _draw_hover_tags(ax, corners, hovering)
         _draw_interfaces(ax, interfaces)
-        has_forces = False
+        drawn_forces = (False, False)
         if vertices is not None and normals is not None and normal_forces is not None:
             extent = np.ptp(points, axis=0).max()
-            has_forces = _draw_forces(ax, vertices, normals, normal_forces, 0.2 * max(extent, 1e-3))
+            drawn_forces = _draw_forces(ax, vertices, normals, normal_forces, 0.2 * max(extent, 1e-3))
         _frame_axes(ax, to_plot(np.concatenate([points, ground])))
-        fig.legend(handles=_legend_handles(labels, bool(interfaces), has_forces, bool(hovering.any())),
+        fig.legend(handles=_legend_handles(labels, bool(interfaces), drawn_forces, bool(hovering.any())),
                    loc="center right", fontsize=8, frameon=False)
         if title:
             fig.suptitle(title, fontsize=11)

@@ -4,6 +4,8 @@ import os
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
 
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # threaded BLAS thrashes on 2 shared cores
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)

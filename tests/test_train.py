@@ -541,6 +541,7 @@ def test_cli_eval_recon_and_gen(reference_run, tmp_path, capsys):
 ])
 def test_cli_mistakes_exit_2_with_one_line(argv, expected, capsys):
     assert _cli(argv) == 2
+    assert not os.path.exists("/tmp/jaxstruct-test-never")
     err = _one_line_error(capsys)
     assert err.startswith(f"jaxstruct {argv[0]}: error: ") and expected in err, err
 

@@ -6,8 +6,8 @@ StructureNet's ``data/partnetdata/chair_hier/``.
 
 Frame and scale
     y is up, the seat's front faces +z, x is the width (PartNet's frame, as in
-    ``tests/data/partnet_chair_example.json``). Chairs are about 0.55–0.75 wide and 1.3–1.9
-    tall; the bounding box is centred on the origin in y and z (x is symmetric).
+    ``tests/data/partnet_chair_example.json``). Chairs are about 0.55–0.8 wide, 1.2–1.95 tall
+    and 0.5–0.85 deep; the bounding box is centred on the origin in y and z, the seat on x = 0.
 
 Structure (labels are the last component of a path in ``chair_part_semantics.txt``)
     chair ─ chair_back ─ back_surface ─ back_single_surface | back_surface_vertical_bar… (+ a
@@ -45,16 +45,17 @@ Feasible by construction (no defects)
     ends, and the casters carry the legs' outer ends.
 
 Defects (``DEFECTS``)
-    ``hovering``: the head rest (or, without one, an arm's horizontal bar) is lifted by
-    0.03–0.08 so it touches nothing. ``short_leg``: one leg ends 0.04–0.07 above the ground.
+    ``hovering``: the head rest (or, without one, an arm's horizontal bar) is lifted until a
+    0.03–0.08 gap separates it from everything. ``short_leg``: one leg ends 0.04–0.07 above the ground.
     ``overhanging_back``: the back (all its parts full depth) and head rest move back until only
     12–30 % of the back's depth is over the seat, so its centre of mass is behind the seat.
     ``tilted_legs``: the four legs lean the same way by 25–35° (the base racks; they still reach
     the ground; only the top face's highest corner reaches into the seat). ``short_leg`` and
     ``tilted_legs`` imply a regular four-leg base (``tilted_legs`` also a one-piece seat and no
-    stretchers); ``hovering`` implies a head rest or arms. Checked with the host LP of
-    ``jaxstruct.physics.reference``: feasible chairs need no tension, each defect does (or,
-    hovering, leaves a part ungrounded).
+    stretchers); ``hovering`` implies a head rest or arms. Checked on samples with the host
+    force model (``jaxstruct.geometry.interfaces`` + ``jaxstruct.physics.reference``, least
+    total tension by LP): feasible chairs need none, each defect needs some (hovering: a part
+    is not grounded).
 
 Sibling edges (StructureNet's JSON, facts from github.com/daerduoCarey/structurenet)
     * ``code/data.py``, ``Tree.Node`` docstring (lines 64–81): ``part_a``/``part_b`` index the
@@ -67,11 +68,12 @@ Sibling edges (StructureNet's JSON, facts from github.com/daerduoCarey/structure
       part_a, part_b and type and adds the reverse direction itself. ``model_box.py``
       (lines 583–589) recomputes every symmetry transform from the boxes with
       ``compute_sym.compute_{rot,trans,ref}_sym``; stored params are never used in training.
-    * ``code/compute_sym.py``: trans ``B = A + t`` with ``t = c_B - c_A`` (line 15); ref
-      ``m = (c_A + c_B) / 2``, ``d = (c_B - c_A) / |c_B - c_A|`` (lines 27–33); rot
-      ``B = Rot(A - pt, nor, angle) + pt`` with ``angle = arccos(..)`` in [0, π] (line 42, 78).
+    * ``code/compute_sym.py``: trans ``B = A + t`` with ``t = c_B - c_A`` (lines 15, 20); ref
+      ``m = (c_A + c_B) / 2``, ``d = (c_B - c_A) / |c_B - c_A|`` (lines 27–32); rot
+      ``B = Rot(A - pt, nor, angle) + pt`` with ``angle = arccos(..)`` in [0, π] (lines 42, 78).
     * The released data (``tests/data/partnet_chair_example.json``) writes ``"params": []`` for
-      every edge, no ``dist``, and lists every edge in both directions.
+      every edge, no ``dist``, and lists every edge in both directions (data.py's docstring,
+      lines 66–70, says an ADJ edge is stored A→B only; the loader accepts both).
     Here: ADJ edges are written with ``"params": []`` (as the released data), both directions,
     between children whose subtrees have leaves within ``CONTACT_TOL``. Symmetry edges are
     written, both directions, between same-label siblings only where the symmetry holds
@@ -163,15 +165,6 @@ def _rotation_of(box: np.ndarray) -> np.ndarray:
     """The rotation (3, 3) of a box this module built (its axes are orthonormal)."""
     x, y = box[6:9], box[9:12]
     return np.stack([x, y, np.cross(x, y)], axis=1)
-
-
-def _vertical_radius(box: np.ndarray) -> float:
-    """Half the box's extent along y."""
-    return float(np.abs(_rotation_of(box)[1]) @ box[3:6]) / 2
-
-
-def _lowest_y(box: np.ndarray) -> float:
-    return float(box[1]) - _vertical_radius(box)
 
 
 def _moved(box: np.ndarray, offset) -> np.ndarray:
@@ -266,7 +259,7 @@ class _Plan:
 
 # Bounds of the knobs when fitting an n_parts target (spacing limits keep parts apart).
 _FIT_BOUNDS = {"vertical_bars": (2, 13), "horizontal_bars": (1, 7), "frame": (0, 8),
-               "single_surface": (0, 0), "seat_slats": (3, 9), "stretcher_levels": (1, 3),
+               "single_surface": (0, 0), "seat_slats": (3, 7), "stretcher_levels": (1, 3),
                "star_legs": (4, 12), "arm_bars": (0, 6), "head_connectors": (0, 5)}
 
 
@@ -285,7 +278,7 @@ def _natural_plan(rng: np.random.Generator, defects: frozenset[str]) -> _Plan:
         base = "regular_leg_base"
     regular = base == "regular_leg_base"
     seat = "slats" if regular and rng.random() < 0.2 and "tilted_legs" not in defects else "single_surface"
-    seat_slats = int(rng.integers(3, 9)) if seat == "slats" else 0
+    seat_slats = int(rng.integers(3, 8)) if seat == "slats" else 0
     stretchers = _choice(rng, STRETCHER_LAYOUTS, (0.4, 0.15, 0.15, 0.3)) if regular else "none"
     if "tilted_legs" in defects:
         stretchers = "none"
@@ -438,9 +431,10 @@ def _build_seat(rng, plan: _Plan, underside_y: float, back_reach: float, pen: fl
     # Slats thick enough that what stands on them clears the rails below.
     slat_t = 2 * pen + MIN_CLEARANCE + rng.uniform(0.008, 0.02)
     rear_depth = back_reach + rng.uniform(0.01, 0.03)
-    gap = rng.uniform(MIN_CLEARANCE, 0.025)
     count = plan.seat_slats
-    slat_d = (depth - rear_depth - (count - 1) * gap) / (count - 1)
+    room = depth - rear_depth  # for the other count - 1 slats, at least 0.03 deep each
+    gap = max(MIN_CLEARANCE, min(rng.uniform(MIN_CLEARANCE, 0.025), (room - 0.03 * (count - 1)) / (count - 1)))
+    slat_d = (room - (count - 1) * gap) / (count - 1)
     row_x = width / 2 - rail_w / 2
     rails = [_leaf("seat_frame_bar", (s * row_x, underside_y + rail_t / 2, 0.0), (rail_w, rail_t, depth))
              for s in (-1.0, 1.0)]
@@ -613,8 +607,6 @@ def _bar_between(box_a, box_b, axis: int, y: float, thickness: float, pen: float
     """An axis-aligned bar along world ``axis`` (0 = x, 2 = z) at height y, clamped between the
     facing sides of two upright boxes and pushed into each by at least ``pen``."""
     other = 2 - axis
-    direction = np.zeros(3)
-    direction[axis] = 1.0
 
     def centre_at_height(box):
         rot = _rotation_of(box)
@@ -797,7 +789,7 @@ def _build_chair(rng: np.random.Generator, plan: _Plan, defects: frozenset[str])
         shift = (-seat.depth / 2 + over_seat - back_d / 2) - back_z
         _transform_parts([back] + head, np.eye(3), np.array([0.0, 0.0, shift]))
     if "hovering" in defects:
-        lift = rng.uniform(0.03, 0.08)
+        lift = pen + rng.uniform(0.03, 0.08)  # out of its contact, then a visible gap
         if head:
             target = head[0].children[0]
         else:
@@ -822,11 +814,11 @@ def _adjacency_edges(ranges: list[tuple[int, int]], touching: np.ndarray) -> lis
     return edges
 
 
-def _maps_onto(boxes_a: np.ndarray, boxes_b: np.ndarray, lin: np.ndarray, offset: np.ndarray) -> bool:
-    """Whether ``x -> lin @ x + offset`` carries each box of boxes_a (k, 12) onto the matching
-    box of boxes_b (as corner sets)."""
-    mapped = _corners(boxes_a) @ lin.T + offset  # (k, 8, 3)
-    target = _corners(boxes_b)
+def _maps_onto(corners_a: np.ndarray, corners_b: np.ndarray, lin: np.ndarray, offset: np.ndarray) -> bool:
+    """Whether ``x -> lin @ x + offset`` carries each box of corners_a (k, 8, 3) onto the
+    matching box of corners_b (k, 8, 3), as corner sets."""
+    mapped = corners_a @ lin.T + offset
+    target = corners_b
     dist = np.linalg.norm(mapped[:, :, None, :] - target[:, None, :, :], axis=3)  # (k, 8, 8)
     return bool(dist.min(axis=2).max() < _SYM_TOL and dist.min(axis=1).max() < _SYM_TOL)
 
@@ -857,8 +849,10 @@ def _symmetry_params(kind: str, c_a: np.ndarray, c_b: np.ndarray, pivot_xz: np.n
     return tuple(pivot) + tuple(axis) + (angle,), lin, pivot - lin @ pivot
 
 
-def _symmetry_edges(children: list[_Part], ranges: list[tuple[int, int]], boxes: np.ndarray) -> list[Edge]:
-    """Symmetry edges between same-label siblings with matching leaf labels, both directions."""
+def _symmetry_edges(children: list[_Part], ranges: list[tuple[int, int]], boxes: np.ndarray,
+                    corners: np.ndarray) -> list[Edge]:
+    """Symmetry edges between same-label siblings with matching leaf labels, both directions.
+    boxes (n_leaves, 12) and corners (n_leaves, 8, 3) of all leaves; ranges index them."""
     signature = [(c.label, tuple(leaf.label for leaf in _leaves(c))) for c in children]
     centers = [boxes[lo:hi, 0:3].mean(axis=0) for lo, hi in ranges]
     groups: dict[tuple, list[int]] = {}
@@ -870,10 +864,10 @@ def _symmetry_edges(children: list[_Part], ranges: list[tuple[int, int]], boxes:
             continue
         pivot_xz = np.mean([centers[i] for i in members], axis=0)[[0, 2]]
         for a, b in itertools.combinations(members, 2):
-            boxes_a, boxes_b = boxes[ranges[a][0]:ranges[a][1]], boxes[ranges[b][0]:ranges[b][1]]
+            corners_a, corners_b = corners[ranges[a][0]:ranges[a][1]], corners[ranges[b][0]:ranges[b][1]]
             for kind in ("ROT_SYM", "TRANS_SYM", "REF_SYM"):
                 found = _symmetry_params(kind, centers[a], centers[b], pivot_xz)
-                if found is None or not _maps_onto(boxes_a, boxes_b, found[1], found[2]):
+                if found is None or not _maps_onto(corners_a, corners_b, found[1], found[2]):
                     continue
                 holds[(a, b, kind)] = found[0]
                 holds[(b, a, kind)] = _symmetry_params(kind, centers[b], centers[a], pivot_xz)[0]
@@ -886,6 +880,7 @@ def _to_node(root: _Part) -> Node:
     """The Node tree: depth-first pre-order ids from 0, edges between siblings."""
     boxes = np.stack([leaf.box for leaf in _leaves(root)])
     touching = pairwise_box_gaps(boxes) <= CONTACT_TOL
+    corners = _corners(boxes)
     ids = itertools.count()
 
     def build(part: _Part, first_leaf: int) -> tuple[Node, int]:
@@ -898,8 +893,11 @@ def _to_node(root: _Part) -> Node:
             children.append(node)
             ranges.append((start, start + count))
             start += count
-        edges = _adjacency_edges(ranges, touching) + _symmetry_edges(part.children, ranges, boxes)
-        return make_node(part.label, children, edges, id=node_id), start - first_leaf
+        edges = _adjacency_edges(ranges, touching) + _symmetry_edges(part.children, ranges, boxes, corners)
+        points = corners[first_leaf:start].reshape(-1, 3)
+        lo, hi = points.min(axis=0), points.max(axis=0)  # make_node's default box, computed once
+        return make_node(part.label, children, edges, id=node_id, box=make_box((lo + hi) / 2, hi - lo)), \
+            start - first_leaf
 
     return build(root, 0)[0]
 

@@ -85,31 +85,81 @@ def squared_distances(p: jax.Array, q: jax.Array) -> jax.Array:
     return jnp.sum(jnp.square(p[..., :, None, :] - q[..., None, :, :]), axis=-1)
 
 
+def _nearest_sample(points: jax.Array, box: jax.Array):
+    """The nearest of the box's samples to each point, per coordinate (all broadcast to
+    the common (..., P)): the sample's coefficients a_k (its box-frame coordinate k is
+    a_k * size_k) and the offsets point - sample."""
+    rot = box_rotation(box)
+    size = jnp.maximum(box[..., 3:6], 1e-9)
+    coords = [points[..., i] for i in range(3)]
+    axis = [[rot[..., None, i, k] for i in range(3)] for k in range(3)]  # axis[k][i]: (..., 1)
+    offset = [coords[i] - box[..., None, i] for i in range(3)]
+    local = [offset[0] * axis[k][0] + offset[1] * axis[k][1] + offset[2] * axis[k][2] for k in range(3)]
+    half_ticks = (GRID - 1) / 2
+    along, snapped, across = [], [], []
+    for k in range(3):
+        ratio = local[k] / size[..., None, k]
+        tick = jnp.clip(jnp.floor(ratio * (GRID - 1) + 0.5), -half_ticks, half_ticks) / (GRID - 1)
+        snapped.append(tick)
+        along.append(jnp.square((ratio - tick) * size[..., None, k]))  # axis k runs along the face
+        across.append(jnp.square((jnp.abs(ratio) - 0.5) * size[..., None, k]))  # the face is across k
+    in_plane = along[0] + along[1] + along[2]
+    face = [in_plane - along[k] + across[k] for k in range(3)]
+    first = (face[0] <= face[1]) & (face[0] <= face[2])
+    second = ~first & (face[1] <= face[2])
+    across_axis = [first, second, ~first & ~second]
+    coef = [jnp.where(across_axis[k], jnp.where(local[k] < 0, -0.5, 0.5), snapped[k]) for k in range(3)]
+    delta = [offset[i] - sum(coef[k] * size[..., None, k] * axis[k][i] for k in range(3)) for i in range(3)]
+    return coef, delta, rot, size
+
+
+def _sum_to_shape(x: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    """Undo broadcasting: sum x over the axes that ``shape`` broadcast along."""
+    lead = x.ndim - len(shape)
+    axes = tuple(range(lead)) + tuple(lead + i for i, n in enumerate(shape) if n == 1 and x.shape[lead + i] != 1)
+    return jnp.sum(x, axis=axes).reshape(shape) if axes else x
+
+
+@jax.custom_vjp
 def nearest_sample_squared(points: jax.Array, box: jax.Array) -> jax.Array:
     """(..., P) distance² from each point (..., P, 3) to the nearest of the box's 150 samples.
 
-    Exactly ``min(squared_distances(points, box_points(box)), -1)`` with the same gradient,
-    in O(P) rather than O(150 P): in the box frame the samples are a 5 x 5 grid on each
-    face, so the nearest sample of a face is the point's coordinates snapped to the grid.
-    box (..., 12) broadcasts against the points' leading dims.
+    Exactly ``min(squared_distances(points, box_points(box)), -1)`` and its gradient, in
+    O(P) rather than O(150 P): in the box frame the samples are a 5 x 5 grid on each face,
+    so the nearest sample of a face is the point's coordinates snapped to the grid. box
+    (..., 12) broadcasts against the points' leading dims. Written per coordinate (XLA on
+    CPU is many times slower with a trailing axis of 3), with a hand-written backward pass
+    that reduces over the points in one contraction.
     """
-    # Written per coordinate: XLA on CPU is ~20x slower on the same code with a trailing
-    # axis of 3.
-    rot = box_rotation(box)
-    dx, dy, dz = (points[..., k] - box[..., None, k] for k in range(3))
-    along_face, to_face = [], []
-    for k in range(3):
-        axis = rot[..., None, :, k]  # (..., 1, 3)
-        local = dx * axis[..., 0] + dy * axis[..., 1] + dz * axis[..., 2]  # (..., P)
-        size = jnp.maximum(box[..., None, 3 + k], 1e-9)
-        step = size / (GRID - 1)
-        half_ticks = (GRID - 1) / 2
-        tick = jnp.clip(jnp.floor(jax.lax.stop_gradient(local / step) + 0.5), -half_ticks, half_ticks)
-        along_face.append(jnp.square(local - tick * step))  # when axis k runs along the face
-        to_face.append(jnp.square(jnp.abs(local) - size / 2))  # to the nearer face across axis k
-    in_plane = along_face[0] + along_face[1] + along_face[2]
-    per_face = [in_plane - along_face[k] + to_face[k] for k in range(3)]
-    return jnp.minimum(jnp.minimum(per_face[0], per_face[1]), per_face[2])
+    _, delta, _, _ = _nearest_sample(points, box)
+    return jnp.square(delta[0]) + jnp.square(delta[1]) + jnp.square(delta[2])
+
+
+def _nearest_fwd(points, box):
+    coef, delta, rot, size = _nearest_sample(points, box)
+    d = jnp.square(delta[0]) + jnp.square(delta[1]) + jnp.square(delta[2])
+    return d, (points.shape, box, coef, delta, rot, size)
+
+
+def _nearest_bwd(residuals, g):
+    points_shape, box, coef, delta, rot, size = residuals
+    # d = |p - s|², s = c + sum_k coef_k size_k R[:, k] (coef piecewise constant)
+    g_point = jnp.stack([2 * g * delta[i] for i in range(3)], -1)  # (..., P, 3) = -dd/ds
+    g_p = _sum_to_shape(g_point, points_shape)
+    box_batch = box.shape[:-1]
+    coef_pk = jnp.stack(coef, -1)  # (..., P, 3)
+    moment = jnp.einsum("...pi,...pk->...ik", g_point, coef_pk)  # sum_p g_s_i coef_k, up to sign
+    moment = _sum_to_shape(moment, box_batch + (3, 3))
+    g_center = -_sum_to_shape(jnp.sum(g_point, -2), box_batch + (3,))
+    g_rot = -moment * size[..., None, :]
+    g_size = -jnp.sum(rot * moment, axis=-2) * (box[..., 3:6] > 1e-9)
+    _, rot_vjp = jax.vjp(box_rotation, box)
+    g_box = rot_vjp(g_rot)[0]
+    g_box = g_box.at[..., 0:3].add(g_center).at[..., 3:6].add(g_size)
+    return g_p, g_box
+
+
+nearest_sample_squared.defvjp(_nearest_fwd, _nearest_bwd)
 
 
 def map_box(affine: jax.Array, box: jax.Array) -> jax.Array:

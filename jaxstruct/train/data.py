@@ -41,8 +41,10 @@ def prepare_data_dir(data: DataConfig, run_dir: str) -> str:
         directory = data.dir
         if not os.path.isdir(directory):
             raise DataError(f"data.dir {directory}: no such directory (set data.dir to StructureNet's chair_hier/)")
+        from jaxstruct.data.dataset import split_path
+
         for split in (data.train_split, data.val_split):
-            if not os.path.isfile(os.path.join(directory, split)):
+            if not os.path.isfile(split_path(directory, split)):
                 raise DataError(f"data.dir {directory}: split list {split} is missing")
         return directory
     directory = synthetic_data_dir(data, run_dir)
@@ -70,9 +72,9 @@ def prepare_data_dir(data: DataConfig, run_dir: str) -> str:
 
 def load_split_trees(data_dir: str, split: str):
     """``(ids, trees)`` of a split list; raises ``DataError`` for a missing list."""
-    from jaxstruct.data.dataset import load_split, read_split
+    from jaxstruct.data.dataset import load_split, read_split, split_path
 
-    if not os.path.isfile(os.path.join(data_dir, split)):
+    if not os.path.isfile(split_path(data_dir, split)):
         raise DataError(f"{data_dir}: split list {split} is missing")
     return list(read_split(data_dir, split)), load_split(data_dir, split)
 

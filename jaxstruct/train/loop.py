@@ -484,10 +484,10 @@ def train(config: RunConfig, run_dir: str, resume: bool = False, *,
     """
     started = time.perf_counter()
     run_dir = os.fspath(run_dir)
-    os.makedirs(run_dir, exist_ok=True)
     resume_from = _check_run_dir(config, run_dir, resume)
+    setup = _setup(config, run_dir)  # data problems stop here, before the run directory is written
+    os.makedirs(run_dir, exist_ok=True)
     save_config(config, os.path.join(run_dir, CONFIG_FILE))
-    setup = _setup(config, run_dir)
     state, position, resumed_step = _restore(setup, config, resume_from)
     log = _MetricsLog(run_dir, position.metrics_rows if resume_from is not None else None, config.train.tensorboard)
     run = _Run(config, run_dir, setup, state, position, log, started)
