@@ -225,3 +225,19 @@ def test_danskin_value_gradient_agrees_with_implicit_differentiation(chair_boxes
     g_danskin = jax.grad(relaxed_danskin)(b)
     assert float(jnp.abs(g_implicit).max()) > 1e-6
     np.testing.assert_allclose(g_implicit, g_danskin, rtol=1e-5, atol=1e-8 * float(jnp.abs(g_implicit).max()))
+
+
+def test_relaxed_moi_is_within_one_percent_of_the_exact_qp(chair_boxes):
+    from jaxstruct.physics.pipeline import host_force_system
+    from jaxstruct.physics.reference import exact_moi
+
+    cases = [overhang(0.6), overhang(0.8), plank_against_wall(np.radians(80)), short_leg(chair_boxes),
+             slab_on_legs()]
+    for boxes, score in zip(cases, score_shapes(cases)):
+        exact = exact_moi(host_force_system(boxes, score.interfaces), alpha=CONFIG.relax.alpha)
+        assert exact.success
+        if exact.moi == 0:
+            assert score.moi < 1e-12
+        else:
+            assert score.moi == pytest.approx(exact.moi, rel=1e-2)
+            assert score.moi <= exact.moi * (1 + 1e-9)  # the relaxation can only need less tension
