@@ -241,3 +241,18 @@ def test_relaxed_moi_is_within_one_percent_of_the_exact_qp(chair_boxes):
         else:
             assert score.moi == pytest.approx(exact.moi, rel=1e-2)
             assert score.moi <= exact.moi * (1 + 1e-9)  # the relaxation can only need less tension
+
+
+def test_hessian_adjoint_matches_optimistix_implicit_adjoint(chair_boxes):
+    b, structure = padded(short_leg(chair_boxes))
+
+    def moi(x, adjoint):
+        system = force_system(x, structure, CONFIG.contact)
+        problem, weight, _ = dual_problem(system, CONFIG.relax)
+        lam = solve_dual(problem, CONFIG.relax, adjoint=adjoint).multipliers
+        return jnp.sum((primal_from_dual(lam, problem)[:, 4] * weight) ** 2)
+
+    g_ours = jax.grad(moi)(b, "hessian")
+    g_optx = jax.grad(moi)(b, "optimistix")
+    assert float(jnp.abs(g_ours).max()) > 1e-6
+    np.testing.assert_allclose(g_ours, g_optx, rtol=1e-6, atol=1e-9 * float(jnp.abs(g_ours).max()))

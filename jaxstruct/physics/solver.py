@@ -25,6 +25,7 @@ theorem.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple
 
 import equinox as eqx
@@ -45,7 +46,7 @@ class Relaxation(NamedTuple):
     grad_tol: float = 1e-9  # stop when |grad phi|_inf (a force / total weight) is below this
     stall_decrement: float = 1e-24  # or when the Newton decrement is at rounding level
     max_steps: int = 100
-    bisections: int = 60  # exact line search
+    bisections: int = 24  # exact line search
 
 
 class DualProblem(NamedTuple):
@@ -137,14 +138,18 @@ def _cross_matrix(r):
                       jnp.stack([-r[..., 1], r[..., 0], zero], -1)], -2)
 
 
-def dual_hessian(lam: jnp.ndarray, problem: DualProblem, mu=0.0) -> jnp.ndarray:
+def dual_hessian(lam: jnp.ndarray, problem: DualProblem, mu=0.0, strict: bool = False) -> jnp.ndarray:
     """Generalised Hessian of phi, (6P, 6P): I / rho + sum over active generators a a^T / q
-    (for mu > 0 every generator, weighted by the smoothed relu's slope).
+    (for mu > 0 every generator, weighted by the smoothed relu's slope). A generator exactly at
+    its kink counts as active unless ``strict`` (autodiff's convention, used by the adjoint).
 
     Assembled from 6x6 blocks per vertex with scatter-adds (jraph style), never from a dense A.
     """
     n_parts = problem.gravity.shape[0]
-    _, slope = smoothed_relu(problem.curvature * generator_slack(lam, problem), jnp.asarray(mu))
+    slack = problem.curvature * generator_slack(lam, problem)
+    _, slope = smoothed_relu(slack, jnp.asarray(mu))
+    if strict:
+        slope = slope * (slack > 0)
     active = problem.curvature * slope
     m = jnp.einsum("vj,vjk,vjl->vkl", active, problem.generators, problem.generators)  # (V, 3, 3)
     eye = jnp.broadcast_to(jnp.eye(3, dtype=lam.dtype), m.shape)
@@ -158,13 +163,18 @@ def dual_hessian(lam: jnp.ndarray, problem: DualProblem, mu=0.0) -> jnp.ndarray:
     return hess + jnp.eye(6 * n_parts, dtype=lam.dtype) / problem.penalty
 
 
-def newton_direction(lam: jnp.ndarray, grad: jnp.ndarray, problem: DualProblem, mu=0.0) -> jnp.ndarray:
-    """-H^{-1} grad by a Jacobi-scaled Cholesky solve, (P, 6)."""
-    hess = dual_hessian(lam, problem, mu)
+def solve_hessian(hess: jnp.ndarray, rhs: jnp.ndarray) -> jnp.ndarray:
+    """H^{-1} rhs for H (6P, 6P) and rhs (P, 6), by a Jacobi-scaled Cholesky solve.
+
+    The scaling matters: diagonal entries range from 1 / rho to 1 / eps."""
     scale = jax.lax.rsqrt(jnp.diagonal(hess))
     factor = jax.scipy.linalg.cho_factor(hess * scale[:, None] * scale[None, :], lower=True)
-    step = jax.scipy.linalg.cho_solve(factor, -grad.reshape(-1) * scale) * scale
-    return step.reshape(lam.shape)
+    return (jax.scipy.linalg.cho_solve(factor, rhs.reshape(-1) * scale) * scale).reshape(rhs.shape)
+
+
+def newton_direction(lam: jnp.ndarray, grad: jnp.ndarray, problem: DualProblem, mu=0.0) -> jnp.ndarray:
+    """-H^{-1} grad, (P, 6)."""
+    return solve_hessian(dual_hessian(lam, problem, mu), -grad)
 
 
 class _NewtonState(eqx.Module):
@@ -175,7 +185,7 @@ class _NewtonState(eqx.Module):
 
 
 def exact_line_search(lam, direction, problem: DualProblem, bisections: int, mu=0.0) -> jnp.ndarray:
-    """argmin over t in [0, 2] of phi(lam + t direction), by bisection on its derivative.
+    """argmin over t in [0, 2] of phi(lam + t direction): bisection on its derivative, then a secant.
 
     phi is convex and piecewise quadratic along the line, and the slacks are linear in lambda,
     so each derivative costs O(V) and needs no scatter. An Armijo search stalls here: the active
@@ -192,15 +202,20 @@ def exact_line_search(lam, direction, problem: DualProblem, bisections: int, mu=
         x, _ = smoothed_relu(problem.curvature * (m0 + t * dm), mu)
         return lin + t * quad + jnp.sum(jnp.where(problem.curvature > 0, x, 0.0) * dm)
 
-    def halve(_, bounds):
-        lo, hi = bounds
+    def halve(_, bracket):
+        lo, hi, d_lo, d_hi = bracket
         mid = (lo + hi) / 2
-        up = derivative(mid) > 0
-        return jnp.where(up, lo, mid), jnp.where(up, mid, hi)
+        d_mid = derivative(mid)
+        up = d_mid > 0
+        return (jnp.where(up, lo, mid), jnp.where(up, mid, hi),
+                jnp.where(up, d_lo, d_mid), jnp.where(up, d_mid, d_hi))
 
     zero = jnp.zeros((), lam.dtype)
-    lo, hi = jax.lax.fori_loop(0, bisections, halve, (zero, zero + 2))
-    return (lo + hi) / 2
+    lo, hi, d_lo, d_hi = jax.lax.fori_loop(0, bisections, halve,
+                                           (zero, zero + 2, derivative(zero), derivative(zero + 2)))
+    # The derivative is piecewise linear: once the bracket holds no kink, the secant is exact.
+    secant = lo - d_lo * (hi - lo) / jnp.where(d_hi > d_lo, d_hi - d_lo, 1.0)
+    return jnp.where(d_hi > d_lo, jnp.clip(secant, lo, hi), (lo + hi) / 2)
 
 
 class SemismoothNewton(optx.AbstractRootFinder):
@@ -218,7 +233,7 @@ class SemismoothNewton(optx.AbstractRootFinder):
     rtol: float
     atol: float
     norm: Callable = optx.max_norm
-    bisections: int = 60
+    bisections: int = 24
     stall_decrement: float = 1e-24
     mu_start: float = 1e-3
     mu_factor: float = 100.0
@@ -261,15 +276,52 @@ class DualSolution(NamedTuple):
     status: jnp.ndarray  # () int: optimistix RESULTS index, 0 = successful
 
 
-def solve_dual(problem: DualProblem, relax: Relaxation = Relaxation()) -> DualSolution:
-    """Root of grad phi; differentiable in ``problem`` by implicit differentiation."""
+def solve_dual(problem: DualProblem, relax: Relaxation = Relaxation(), adjoint: str = "hessian") -> DualSolution:
+    """Root of grad phi; differentiable in ``problem`` by implicit differentiation.
+
+    ``adjoint="optimistix"``: ``optx.ImplicitAdjoint`` with a lineax Cholesky solve (it
+    materialises the Jacobian of grad phi with 6P forward passes). ``"hessian"`` (default):
+    the same implicit function theorem with the block-assembled Hessian at lambda*, one
+    Cholesky and one VJP, several times cheaper. Both give the same gradients (tested).
+    """
+    if adjoint == "optimistix":
+        return _root_find(problem, relax, optx.ImplicitAdjoint(linear_solver=lx.Cholesky()))
+    if adjoint != "hessian":
+        raise ValueError(f"unknown adjoint {adjoint!r} (expected 'hessian' or 'optimistix')")
+    return _solve_dual_hessian_adjoint(problem, relax)
+
+
+def _root_find(problem: DualProblem, relax: Relaxation, adjoint) -> DualSolution:
     solver = SemismoothNewton(rtol=0.0, atol=relax.grad_tol, bisections=relax.bisections,
                               stall_decrement=relax.stall_decrement)
     tags = frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag})
     lam0 = jnp.zeros_like(problem.gravity)
     sol = optx.root_find(dual_gradient, solver, lam0, args=problem, max_steps=relax.max_steps,
-                         throw=False, tags=tags, adjoint=optx.ImplicitAdjoint(linear_solver=lx.Cholesky()))
+                         throw=False, tags=tags, adjoint=adjoint)
     return DualSolution(sol.value, sol.stats["num_steps"], status_index(sol.result))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
+def _solve_dual_hessian_adjoint(problem: DualProblem, relax: Relaxation) -> DualSolution:
+    return _root_find(problem, relax, optx.RecursiveCheckpointAdjoint())
+
+
+def _hessian_adjoint_fwd(problem, relax):
+    solution = _solve_dual_hessian_adjoint(problem, relax)
+    return solution, (solution.multipliers, problem)
+
+
+def _hessian_adjoint_bwd(relax, residuals, cotangent):
+    # grad phi(lambda*(p), p) = 0  =>  d lambda* = -H^{-1} d_p grad phi, so the pull-back of
+    # lambda_bar is -(d_p grad phi)^T H^{-1} lambda_bar.
+    lam, problem = residuals
+    u = solve_hessian(dual_hessian(lam, problem, strict=True), cotangent.multipliers)
+    _, pullback = jax.vjp(lambda p: dual_gradient(lam, p), problem)
+    (problem_bar,) = pullback(-u)
+    return (problem_bar,)
+
+
+_solve_dual_hessian_adjoint.defvjp(_hessian_adjoint_fwd, _hessian_adjoint_bwd)
 
 
 def status_index(result: Any) -> jnp.ndarray:
