@@ -136,21 +136,26 @@ def nearest_sample_squared(points: jax.Array, box: jax.Array) -> jax.Array:
 
 
 def _nearest_fwd(points, box):
-    coef, delta, rot, size = _nearest_sample(points, box)
-    d = jnp.square(delta[0]) + jnp.square(delta[1]) + jnp.square(delta[2])
-    return d, (points.shape, box, coef, delta, rot, size)
+    # Recomputing the per-point work in the backward pass is cheaper than storing it.
+    return nearest_sample_squared(points, box), (points, box)
 
 
 def _nearest_bwd(residuals, g):
-    points_shape, box, coef, delta, rot, size = residuals
-    # d = |p - s|², s = c + sum_k coef_k size_k R[:, k] (coef piecewise constant)
-    g_point = jnp.stack([2 * g * delta[i] for i in range(3)], -1)  # (..., P, 3) = -dd/ds
-    g_p = _sum_to_shape(g_point, points_shape)
+    points, box = residuals
+    points_shape = points.shape
+    coef, delta, rot, size = _nearest_sample(points, box)
+    # d = |p - s|², s = c + sum_k coef_k size_k R[:, k] (coef piecewise constant); every
+    # product below is reduced per component (no trailing axis of 3 at the points' size)
+    pull = [2 * g * delta[i] for i in range(3)]  # dd/dp_i = -dd/ds_i, (..., P)
+    g_p = jnp.stack([_sum_to_shape(pull[i], points_shape[:-1]) for i in range(3)], -1)
     box_batch = box.shape[:-1]
-    coef_pk = jnp.stack(coef, -1)  # (..., P, 3)
-    moment = jnp.einsum("...pi,...pk->...ik", g_point, coef_pk)  # sum_p g_s_i coef_k, up to sign
-    moment = _sum_to_shape(moment, box_batch + (3, 3))
-    g_center = -_sum_to_shape(jnp.sum(g_point, -2), box_batch + (3,))
+
+    def reduce_points(x):
+        return _sum_to_shape(jnp.sum(x, -1), box_batch)
+
+    moment = jnp.stack([jnp.stack([reduce_points(pull[i] * coef[k]) for k in range(3)], -1)
+                        for i in range(3)], -2)  # (..., 3, 3): sum_p pull_i coef_k
+    g_center = -jnp.stack([reduce_points(pull[i]) for i in range(3)], -1)
     g_rot = -moment * size[..., None, :]
     g_size = -jnp.sum(rot * moment, axis=-2) * (box[..., 3:6] > 1e-9)
     _, rot_vjp = jax.vjp(box_rotation, box)

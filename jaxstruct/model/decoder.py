@@ -157,7 +157,8 @@ def match_children(gt_boxes: jax.Array, gt_exists: jax.Array, slot_boxes: jax.Ar
     cost = box_distance(slot_boxes[..., None, :, :], gt_boxes[..., :, None, :])  # (..., gt, slot)
     cost = jax.lax.stop_gradient(jnp.where(gt_exists[..., :, None], cost, 0.0))
     c = cost.shape[-1]
-    flat = cost.reshape(-1, c, c)
+    # the barrier keeps XLA from recomputing the costs inside the solver's loops
+    flat = jax.lax.optimization_barrier(cost.reshape(-1, c, c))
 
     def assign(matrix):
         rows, cols = optax.assignment.hungarian_algorithm(matrix)

@@ -155,10 +155,10 @@ def dual_hessian(lam: jnp.ndarray, problem: DualProblem, mu=0.0, strict: bool = 
     eye = jnp.broadcast_to(jnp.eye(3, dtype=lam.dtype), m.shape)
     jac_b = jnp.concatenate([eye, _cross_matrix(problem.arm_b)], axis=1)  # (V, 6, 3)
     jac_a = -jnp.concatenate([eye, _cross_matrix(problem.arm_a)], axis=1)
-    blocks = jnp.zeros((n_parts + 1, n_parts + 1, 6, 6), lam.dtype)
-    for rows, jr in ((problem.part_a, jac_a), (problem.part_b, jac_b)):
-        for cols, jc in ((problem.part_a, jac_a), (problem.part_b, jac_b)):
-            blocks = blocks.at[rows, cols].add(jnp.einsum("vik,vkl,vjl->vij", jr, m, jc))
+    sides = ((problem.part_a, jac_a), (problem.part_b, jac_b))
+    pair_index = jnp.concatenate([r * (n_parts + 1) + c for r, _ in sides for c, _ in sides])
+    pair_block = jnp.concatenate([jnp.einsum("vik,vkl,vjl->vij", jr, m, jc) for _, jr in sides for _, jc in sides])
+    blocks = jax.ops.segment_sum(pair_block, pair_index, (n_parts + 1) ** 2).reshape(n_parts + 1, n_parts + 1, 6, 6)
     hess = blocks[:n_parts, :n_parts].transpose(0, 2, 1, 3).reshape(6 * n_parts, 6 * n_parts)
     return hess + jnp.eye(6 * n_parts, dtype=lam.dtype) / problem.penalty
 
