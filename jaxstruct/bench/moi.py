@@ -38,7 +38,7 @@ def run(args) -> int:
     from jaxstruct.data.synth import generate_chair
     from jaxstruct.geometry.interfaces import compute_interfaces
     from jaxstruct.physics.moi import PhysicsConfig
-    from jaxstruct.physics.pipeline import bucket_for, compiled_physics, host_force_system, stack_padded
+    from jaxstruct.physics.pipeline import compiled_physics, group_by_bucket, host_force_system, stack_padded
     from jaxstruct.physics.reference import seed_moi
     from jaxstruct.shape import leaf_boxes
 
@@ -51,21 +51,26 @@ def run(args) -> int:
         t0 = time.perf_counter()
         interfaces = [compute_interfaces(b, config.contact) for b in boxes]
         host_s = (time.perf_counter() - t0) / len(boxes)
-        bucket = bucket_for(max(f.n_parts for f in interfaces), max(len(f.vert_iface) for f in interfaces))
-        b, s = stack_padded(boxes, interfaces, bucket)
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(b, s))
-        compile_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for _ in range(args.repeats):
-            result, _ = jax.block_until_ready(fn(b, s))
-        device_s = (time.perf_counter() - t0) / args.repeats / len(boxes)
+        compile_s, device_s, steps = 0.0, 0.0, np.zeros(len(boxes))
+        moi, status = np.zeros(len(boxes)), np.zeros(len(boxes), int)
+        buckets = group_by_bucket(interfaces)
+        for bucket, members in buckets.items():
+            b, s = stack_padded([boxes[i] for i in members], [interfaces[i] for i in members], bucket)
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(b, s))
+            compile_s += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            for _ in range(args.repeats):
+                result, _ = jax.block_until_ready(fn(b, s))
+            device_s += (time.perf_counter() - t0) / args.repeats
+            moi[members], status[members] = np.asarray(result.moi), np.asarray(result.status)
+            steps[members] = np.asarray(result.num_steps)
+        device_s /= len(boxes)
         row = {"size": size, "mean_parts": float(np.mean([f.n_parts for f in interfaces])),
                "mean_vertices": float(np.mean([len(f.vert_iface) for f in interfaces])),
-               "bucket": list(bucket), "compile_s": compile_s, "ours_device_ms": 1e3 * device_s,
+               "buckets": [list(k) for k in buckets], "compile_s": compile_s, "ours_device_ms": 1e3 * device_s,
                "ours_with_host_ms": 1e3 * (device_s + host_s),
-               "mean_newton_steps": float(np.mean(np.asarray(result.num_steps))),
-               "all_successful": bool(np.all(np.asarray(result.status) == 0))}
+               "mean_newton_steps": float(steps.mean()), "all_successful": bool(np.all(status == 0))}
         if size <= args.seed_max_parts and args.seed_shapes > 0:
             seconds, gaps = [], []
             for i in range(min(args.seed_shapes, len(boxes))):
@@ -73,7 +78,7 @@ def run(args) -> int:
                 t0 = time.perf_counter()
                 ref = seed_moi(system, alpha=config.relax.alpha)
                 seconds.append(time.perf_counter() - t0)
-                gaps.append(abs(ref.moi - float(result.moi[i])))
+                gaps.append(abs(ref.moi - moi[i]))
             row["seed_ms"] = 1e3 * float(np.mean(seconds))
             row["speedup_device"] = row["seed_ms"] / row["ours_device_ms"]
             row["speedup_with_host"] = row["seed_ms"] / row["ours_with_host_ms"]

@@ -3,8 +3,8 @@ function per bucket (and per config).
 
     scores = score_shapes([leaf_boxes(shape) for shape in shapes], with_grad=True)
 
-Bucket sizes are powers of two (parts ≥ 8, vertices ≥ 8 per part), so a training loop or a
-benchmark compiles each bucket once.
+Bucket sizes grow by factors of 1.5 and 4/3 (8, 12, 16, 24, 32, ... parts; at least 8 vertices a
+part), so a training loop or a benchmark compiles each bucket once and pads by less than half.
 """
 
 from __future__ import annotations
@@ -42,10 +42,18 @@ class Bucket(NamedTuple):
     n_verts: int
 
 
+def _round_up(n: int, smallest: int) -> int:
+    """The smallest of smallest * {1, 1.5, 2, 3, 4, 6, ...} that is >= n (padding waste < 50%)."""
+    size = smallest
+    while size < n:
+        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+    return size
+
+
 def bucket_for(n_parts: int, n_verts: int) -> Bucket:
-    parts = max(8, 1 << max(n_parts - 1, 0).bit_length())
-    verts = max(8 * parts, 1 << max(n_verts - 1, 0).bit_length())
-    return Bucket(parts, verts)
+    """Padded sizes for a shape: parts in 8, 12, 16, 24, 32, 48, 64, ...; at least 8 vertices a part."""
+    parts = _round_up(n_parts, 8)
+    return Bucket(parts, max(8 * parts, _round_up(n_verts, 64)))
 
 
 def stack_padded(boxes_list: list[np.ndarray], interfaces: list[Interfaces], bucket: Bucket):

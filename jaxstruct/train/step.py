@@ -13,6 +13,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from jaxstruct.data.batch import TreeBatch
@@ -24,7 +25,7 @@ class TrainState(NamedTuple):
     params: dict
     opt_state: optax.OptState
     rng: jax.Array  # PRNG key for the posterior samples
-    n_skipped: jax.Array = jnp.zeros((), jnp.int32)  # steps skipped by the NaN guard
+    n_skipped: jax.Array = np.zeros((), np.int32)  # steps skipped by the NaN guard
 
 
 def make_optimizer(lr: float = 1e-3, decay_every: int = 500, decay_rate: float = 0.9,
@@ -56,8 +57,8 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
     """``train_step(state, batch) -> (state, metrics)``, jitted.
 
     A non-finite loss or gradient leaves params and optimizer state unchanged and counts in
-    ``state.n_skipped`` (``metrics["skipped"]`` is 1 for that step). Metrics: the loss
-    terms of ``loss_fn`` plus ``grad_norm`` and ``lr``-free ``skipped``.
+    ``state.n_skipped``. Metrics: the terms of ``loss_fn`` (and of ``extra_loss``), the
+    global ``grad_norm`` (0 for a skipped step) and ``skipped`` (1 for a skipped step).
     """
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
@@ -68,11 +69,13 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
         safe_grads = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
         updates, new_opt_state = optimizer.update(safe_grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, updates)
-        keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+        def keep(new, old):
+            return jnp.where(finite, new, old)
+
         state = TrainState(step=state.step + 1, params=jax.tree.map(keep, new_params, state.params),
                            opt_state=jax.tree.map(keep, new_opt_state, state.opt_state), rng=rng,
                            n_skipped=state.n_skipped + (~finite).astype(jnp.int32))
-        metrics = dict(metrics, grad_norm=optax.global_norm(safe_grads),
+        metrics = dict(metrics, grad_norm=optax.tree.norm(safe_grads),
                        skipped=(~finite).astype(jnp.int32))
         return state, metrics
 
