@@ -132,17 +132,16 @@ def _normal_axis(frames, keys, a, b, ground):
     """``(owner, axis, sign)`` of the least push-out face axis; sign orients it from a into b."""
     if ground in (a, b):
         return ground, 1, 1.0 if a == ground else -1.0
-    two = BoxFrames(*(f[[a, b]] for f in frames))
-    best = None
-    for owner in (a, b):
-        for axis in range(3):
-            lo, hi = projection_intervals(two, frames.axes[owner][:, axis])
-            push_plus, push_minus = hi[0] - lo[1], hi[1] - lo[0]  # move b along +u / -u
-            depth = min(push_plus, push_minus)
-            key = (round(depth, 12), keys[owner], axis)
-            if best is None or key < best[0]:
-                best = (key, owner, axis, 1.0 if push_plus <= push_minus else -1.0)
-    return best[1:]
+    pair = np.array([a, b])
+    directions = np.concatenate([frames.axes[a].T, frames.axes[b].T])  # (6, 3): a's axes, b's axes
+    mid = frames.centers[pair] @ directions.T  # (2, 6)
+    radius = np.sum(frames.half_sizes[pair][:, None, :]
+                    * np.abs(np.einsum("pik,di->pdk", frames.axes[pair], directions)), axis=2)
+    lo, hi = mid - radius, mid + radius
+    push_plus, push_minus = hi[0] - lo[1], hi[1] - lo[0]  # move b along +u / -u
+    depth = np.minimum(push_plus, push_minus)
+    best = min(range(6), key=lambda d: (round(float(depth[d]), 12), keys[int(pair[d // 3])], d % 3))
+    return int(pair[best // 3]), best % 3, 1.0 if push_plus[best] <= push_minus[best] else -1.0
 
 
 def _manifold_box(frames: BoxFrames, i: int, grow: float) -> manifold3d.Manifold:
@@ -171,7 +170,7 @@ def _section(frames, a, b, owner, axis, height, grow):
 
 def _polygon_area(points_2d: np.ndarray) -> float:
     x, y = points_2d[:, 0], points_2d[:, 1]
-    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    return 0.5 * abs(float(x[:-1] @ y[1:] - y[:-1] @ x[1:] + x[-1] * y[0] - y[-1] * x[0]))
 
 
 def _defining_planes(polygon, normals, offsets, keys, a, b, owner, axis, ground, config):
@@ -181,18 +180,22 @@ def _defining_planes(polygon, normals, offsets, keys, a, b, owner, axis, ground,
     candidates = [(box, face) for box in (a, b) if box != ground for face in range(6)
                   if not (box == owner and face // 2 == axis)]
     candidates.sort(key=lambda bf: (keys[bf[0]], bf[1]))
+    index = np.array(candidates)
+    plane_n, plane_d = normals[index[:, 0], index[:, 1]], offsets[index[:, 0], index[:, 1]]
+    on_plane = np.abs(polygon @ plane_n.T - plane_d) < config.plane_tol * (1 + np.abs(plane_d))  # (k, C)
+    # |det [u; n_i; n_j]| for every candidate pair: how well the three planes fix a point
+    conditioning = np.abs(np.cross(plane_n[:, None, :], plane_n[None, :, :]) @ u)  # (C, C)
     rows = []
-    for point in polygon:
-        on = [bf for bf in candidates
-              if abs(normals[bf] @ point - offsets[bf]) < config.plane_tol * (1 + abs(offsets[bf]))]
+    for point_on in on_plane:
+        on = np.flatnonzero(point_on)
         best = None
         for i in range(len(on)):
             for j in range(i + 1, len(on)):
-                det = abs(np.linalg.det(np.stack([u, normals[on[i]], normals[on[j]]])))
+                det = conditioning[on[i], on[j]]
                 if det > 1e-6 and (best is None or det > best[0] + 1e-12):
                     best = (det, on[i], on[j])
         if best is not None:
-            rows.append((best[1], best[2]))
+            rows.append((candidates[best[1]], candidates[best[2]]))
     # one row per distinct corner, in polygon order
     unique = []
     for row in rows:
