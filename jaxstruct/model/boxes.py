@@ -85,10 +85,11 @@ def squared_distances(p: jax.Array, q: jax.Array) -> jax.Array:
     return jnp.sum(jnp.square(p[..., :, None, :] - q[..., None, :, :]), axis=-1)
 
 
-def _nearest_sample(points: jax.Array, box: jax.Array):
+def _nearest_sample(points: jax.Array, box: jax.Array, distance_only: bool = False):
     """The nearest of the box's samples to each point, per coordinate (all broadcast to
     the common (..., P)): the sample's coefficients a_k (its box-frame coordinate k is
-    a_k * size_k) and the offsets point - sample."""
+    a_k * size_k) and the offsets point - sample; or (``distance_only``) just the
+    distance² (..., P), without gradient."""
     rot = box_rotation(box)
     size = jnp.maximum(box[..., 3:6], 1e-9)
     coords = [points[..., i] for i in range(3)]
@@ -105,6 +106,8 @@ def _nearest_sample(points: jax.Array, box: jax.Array):
         across.append(jnp.square((jnp.abs(ratio) - 0.5) * size[..., None, k]))  # the face is across k
     in_plane = along[0] + along[1] + along[2]
     face = [in_plane - along[k] + across[k] for k in range(3)]
+    if distance_only:
+        return jnp.minimum(jnp.minimum(face[0], face[1]), face[2])
     first = (face[0] <= face[1]) & (face[0] <= face[2])
     second = ~first & (face[1] <= face[2])
     across_axis = [first, second, ~first & ~second]
@@ -113,11 +116,47 @@ def _nearest_sample(points: jax.Array, box: jax.Array):
     return coef, delta, rot, size
 
 
+# On XLA:CPU, a reduction (sum, min, ...) consuming the per-point distance code makes the
+# fusion pass materialise a dozen full-size intermediates (8-10x slower); a matrix-vector
+# product does not. Hot reductions over the points are therefore written as ``x @ v``.
+
+def sum_last(x: jax.Array) -> jax.Array:
+    """``sum(x, -1)`` as ``x @ ones``."""
+    return x @ jnp.ones(x.shape[-1:], x.dtype)
+
+
+def mean_last(x: jax.Array) -> jax.Array:
+    """``mean(x, -1)`` as ``x @ (ones / n)``."""
+    return x @ jnp.full(x.shape[-1:], 1.0 / x.shape[-1], x.dtype)
+
+
+_FACE_BLOCKS = np.repeat(np.eye(3, dtype=np.float32), 2 * GRID * GRID, axis=0)  # (150, 3)
+
+
+def surface_mean(values: jax.Array, size: jax.Array) -> jax.Array:
+    """``sum(values * surface_weights(size), -1)``: (..., 150), (..., 3) -> (...).
+
+    The weights are constant on the three blocks of faces (areas xy, yz, xz), so this is
+    per-block sums (one matrix product) times the normalised block weights.
+    """
+    block_sums = values @ jnp.asarray(_FACE_BLOCKS)  # (..., 3)
+    size = jax.lax.stop_gradient(size)
+    areas = jnp.stack([size[..., 0] * size[..., 1], size[..., 1] * size[..., 2], size[..., 0] * size[..., 2]], -1)
+    weights = areas / (GRID * GRID * 2 * jnp.sum(areas, -1, keepdims=True) + _EPS)
+    return sum_last(block_sums * weights)
+
+
 def _sum_to_shape(x: jax.Array, shape: tuple[int, ...]) -> jax.Array:
-    """Undo broadcasting: sum x over the axes that ``shape`` broadcast along."""
+    """Undo broadcasting: sum x over the axes that ``shape`` broadcast along (as a contraction)."""
     lead = x.ndim - len(shape)
-    axes = tuple(range(lead)) + tuple(lead + i for i, n in enumerate(shape) if n == 1 and x.shape[lead + i] != 1)
-    return jnp.sum(x, axis=axes).reshape(shape) if axes else x
+    axes = list(range(lead)) + [lead + i for i, n in enumerate(shape) if n == 1 and x.shape[lead + i] != 1]
+    if not axes:
+        return x
+    letters = "abcdefghijklmnopqrstuvwxyz"[:x.ndim]
+    kept = "".join(l for i, l in enumerate(letters) if i not in axes)
+    ones = [jnp.ones((x.shape[i],), x.dtype) for i in axes]
+    spec = letters + "," + ",".join(letters[i] for i in axes) + "->" + kept
+    return jnp.einsum(spec, x, *ones).reshape(shape)
 
 
 @jax.custom_vjp
@@ -151,7 +190,7 @@ def _nearest_bwd(residuals, g):
     box_batch = box.shape[:-1]
 
     def reduce_points(x):
-        return _sum_to_shape(jnp.sum(x, -1), box_batch)
+        return _sum_to_shape(sum_last(x), box_batch)
 
     moment = jnp.stack([jnp.stack([reduce_points(pull[i] * coef[k]) for k in range(3)], -1)
                         for i in range(3)], -2)  # (..., 3, 3): sum_p pull_i coef_k
@@ -165,6 +204,11 @@ def _nearest_bwd(residuals, g):
 
 
 nearest_sample_squared.defvjp(_nearest_fwd, _nearest_bwd)
+
+
+def nearest_sample_distance(points: jax.Array, box: jax.Array) -> jax.Array:
+    """``nearest_sample_squared`` without gradient (cheaper: the sample itself is not formed)."""
+    return _nearest_sample(jax.lax.stop_gradient(points), jax.lax.stop_gradient(box), distance_only=True)
 
 
 def map_box(affine: jax.Array, box: jax.Array) -> jax.Array:
@@ -183,10 +227,7 @@ def box_distance(pred: jax.Array, gt: jax.Array) -> jax.Array:
     """StructureNet's box loss: area-weighted two-way chamfer of box samples, halved. (...)."""
     to_pred = nearest_sample_squared(box_points(gt), pred)
     to_gt = nearest_sample_squared(box_points(pred), gt)
-    w_gt, w_pred = surface_weights(gt[..., 3:6]), surface_weights(pred[..., 3:6])
-    gt_side = jnp.sum(to_pred * w_gt, -1) / (jnp.sum(w_gt, -1) + _EPS)
-    pred_side = jnp.sum(to_gt * w_pred, -1) / (jnp.sum(w_pred, -1) + _EPS)
-    return (gt_side + pred_side) / 2
+    return (surface_mean(to_pred, gt[..., 3:6]) + surface_mean(to_gt, pred[..., 3:6])) / 2
 
 
 def mapped_chamfer(affine: jax.Array, box_a: jax.Array, box_b: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -266,7 +307,7 @@ def _rotational_map(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     cand = _rotation_about_axis(cand_rot, jnp.broadcast_to(ca, cand_rot.shape[:-1]),
                                 jnp.broadcast_to(cb, cand_rot.shape[:-1]))
     to_b, to_a = mapped_chamfer(cand, box_a[..., None, :], box_b[..., None, :])
-    err = jnp.mean(to_b, -1) + jnp.mean(to_a, -1)
+    err = mean_last(to_b) + mean_last(to_a)
     pick = jnp.argmin(err, axis=-1)
     return jnp.take_along_axis(cand, pick[..., None, None, None], axis=-3)[..., 0, :, :]
 

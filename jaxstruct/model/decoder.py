@@ -113,6 +113,46 @@ def leaf_logit(params: dict, latent: jax.Array) -> jax.Array:
     return dense(params["leaf"][1], hidden)[..., 0]
 
 
+@jax.custom_vjp
+def typed_message_sum(base: jax.Array, type_logits: jax.Array, w_type: jax.Array,
+                      mask: jax.Array) -> jax.Array:
+    """``out_i = sum_{j,t} mask_ijt relu(base_ij + logit_ijt w_type[t])``: the decoder's
+    messages, whose type feature is a one-hot scaled by that type's logit.
+
+    base (..., C, C, H), type_logits and mask (..., C, C, T), w_type (T, H) -> (..., C, H).
+    One type at a time, with a hand-written backward pass whose reductions are matrix
+    products: this never forms the (..., C, C, T, H) messages (XLA:CPU is slow on the
+    reductions autodiff would make of them).
+    """
+    out = jnp.zeros(base.shape[:-2] + base.shape[-1:], base.dtype)
+    for t in range(w_type.shape[0]):
+        msg = jax.nn.relu(base + type_logits[..., t:t + 1] * w_type[t])
+        out = out + jnp.einsum("...ij,...ijh->...ih", mask[..., t], msg)
+    return out
+
+
+def _typed_message_fwd(base, type_logits, w_type, mask):
+    return typed_message_sum(base, type_logits, w_type, mask), (base, type_logits, w_type, mask)
+
+
+def _typed_message_bwd(residuals, g):
+    base, type_logits, w_type, mask = residuals
+    h = base.shape[-1]
+    g_base = jnp.zeros_like(base)
+    g_logits, g_w_type = [], []
+    for t in range(w_type.shape[0]):
+        logit = type_logits[..., t:t + 1]
+        active = (base + logit * w_type[t] > 0) & (mask[..., t:t + 1] > 0)
+        g_msg = jnp.where(active, g[..., :, None, :], 0.0)  # (..., C, C, H)
+        g_base = g_base + g_msg
+        g_logits.append(g_msg @ w_type[t])
+        g_w_type.append(type_logits[..., t].reshape(-1) @ g_msg.reshape(-1, h))
+    return g_base, jnp.stack(g_logits, -1), jnp.stack(g_w_type), jnp.zeros_like(mask)
+
+
+typed_message_sum.defvjp(_typed_message_fwd, _typed_message_bwd)
+
+
 def decode_children(params: dict, latent: jax.Array, config: ModelConfig) -> ChildSlots:
     """GNNChildDecoder on parent latents (..., F).
 
@@ -137,9 +177,7 @@ def decode_children(params: dict, latent: jax.Array, config: ModelConfig) -> Chi
         w_from, w_to, w_pair, w_type = split_rows(layer, [h, h, h, edge_logits.shape[-1]])
         base = ((feats @ w_from)[..., :, None, :] + (feats @ w_to)[..., None, :, :]
                 + pair_latent @ w_pair + layer["b"])  # (..., C, C, H)
-        # the type feature is a one-hot scaled by that type's logit
-        msg = jax.nn.relu(base[..., None, :] + edge_logits[..., None] * w_type)  # (..., C, C, T, H)
-        summed = jnp.einsum("...ijt,...ijth->...ih", edge_mask, msg)
+        summed = typed_message_sum(base, edge_logits, w_type, edge_mask)
         feats = jnp.where(has_edges, summed / jnp.maximum(out_degree, 1.0), feats)
         per_iteration.append(feats)
     feats = jax.nn.relu(dense(p["child"], jnp.concatenate(per_iteration, -1)))
@@ -183,9 +221,14 @@ def teacher_forced(params: dict, z: jax.Array, batch: TreeBatch, config: ModelCo
         latent = structure.scatter_nodes(latent, children, child_latent)
         return latent, (slot_box, slots.exists_logits, slots.sem_logits, slots.edge_logits, gt_to_slot)
 
-    levels = (structure.levels_first(batch.graph_node), structure.levels_first(batch.graph_children))
-    latent, per_level = jax.lax.scan(level_step, latent, levels)
-    slot_box, exists_logits, sem_logits, edge_logits, gt_to_slot = (jnp.moveaxis(x, 0, 1) for x in per_level)
+    # The root level holds one graph: decoding it apart costs a second compilation of the
+    # level step but saves (W - 1) / (L W) of the decoder's work.
+    latent, root_out = level_step(latent, (batch.graph_node[:, 0, :1], batch.graph_children[:, 0, :1]))
+    deeper = (structure.levels_first(batch.graph_node[:, 1:]), structure.levels_first(batch.graph_children[:, 1:]))
+    latent, deeper_out = jax.lax.scan(level_step, latent, deeper)
+    width = batch.graph_node.shape[2]
+    slot_box, exists_logits, sem_logits, edge_logits, gt_to_slot = (
+        structure.root_and_deeper(r, d, width) for r, d in zip(root_out, deeper_out))
     node_latent = latent[:, :n]
     return TeacherForced(node_latent=node_latent, node_box=decode_box(params, node_latent),
                          node_leaf_logit=leaf_logit(params, node_latent), slot_box=slot_box,

@@ -6,6 +6,8 @@ The recursion runs as one vectorised step per depth level, deepest first.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -35,29 +37,57 @@ def encode_box(params: dict, box: jax.Array) -> jax.Array:
     return jax.nn.relu(dense(params["box"], canonical_box(box)))
 
 
-def encode_child_graph(params: dict, child_codes: jax.Array, child_sem: jax.Array,
-                       child_exists: jax.Array, adjacency: jax.Array) -> jax.Array:
-    """One GNNChildEncoder pass over a batch of child graphs.
+class LevelEdges(NamedTuple):
+    """The directed sibling messages of one depth level, as flat child indices ``w * C + slot``
+    into that level's (W, C) child slots; -1 where absent. Both directions of every listed
+    edge, duplicates included, as StructureNet's ``edge_tensors``."""
 
-    child_codes (..., C, F), child_sem (..., C, S) one-hot, child_exists (..., C) bool,
-    adjacency (..., C, C, T) 0/1 -> parent code (..., F).
+    source: jax.Array  # (B, M) the child a message is averaged into
+    target: jax.Array  # (B, M) the other end
+    edge_type: jax.Array  # (B, M)
+
+
+def level_edges(batch: TreeBatch, level: jax.Array) -> LevelEdges:
+    """The messages of the graphs at depth ``level`` (a traced scalar), M = 2E."""
+    width, c = batch.graph_children.shape[2], batch.graph_children.shape[3]
+    on_level = jnp.asarray(batch.edge_exists) & (batch.edge_graph // width == level)
+    base = (batch.edge_graph % width) * c
+    a = jnp.where(on_level, base + batch.edge_a, -1)
+    b = jnp.where(on_level, base + batch.edge_b, -1)
+    t = jnp.asarray(batch.edge_type)
+    return LevelEdges(source=jnp.concatenate([a, b], 1), target=jnp.concatenate([b, a], 1),
+                      edge_type=jnp.concatenate([t, t], 1))
+
+
+def encode_child_graph(params: dict, child_codes: jax.Array, child_sem: jax.Array,
+                       child_exists: jax.Array, edges: LevelEdges) -> jax.Array:
+    """One GNNChildEncoder pass over the child graphs of a level.
+
+    child_codes (B, W, C, F), child_sem (B, W, C, S) one-hot, child_exists (B, W, C) bool,
+    edges over the W * C slots -> parent codes (B, W, F).
     """
     feats = jax.nn.relu(dense(params["child"], jnp.concatenate([child_codes, child_sem], -1)))
     feats = feats * child_exists[..., None]
-    h = feats.shape[-1]
-    has_edges = jnp.any(adjacency > 0, axis=(-3, -2, -1))[..., None, None]
-    out_degree = jnp.sum(adjacency, axis=(-2, -1))[..., None]  # edges leaving each child
+    b, w, c, h = feats.shape
+    n_types = params["message"][0]["w"].shape[0] - 2 * h if params["message"] else 0
+    flat = structure.with_dump_row(feats.reshape(b, w * c, h))
+    present = (edges.source >= 0).astype(feats.dtype)
+    out_degree = structure.scatter_add_nodes(jnp.zeros((b, w * c + 1), feats.dtype), edges.source, present)
+    has_edges = jnp.sum(out_degree[:, :-1].reshape(b, w, c), -1) > 0  # (B, W)
+    has_edges = jnp.repeat(has_edges, c, axis=1)[..., None]
     pooled = [jnp.max(feats, axis=-2)]
     for layer in params["message"]:
-        w_from, w_to, w_type = split_rows(layer, [h, h, adjacency.shape[-1]])
+        w_from, w_to, w_type = split_rows(layer, [h, h, n_types])
         # message of edge (i -> j, type t) = relu(W [f_i, f_j, onehot t] + b), averaged at i
-        pair = (feats @ w_from)[..., :, None, :] + (feats @ w_to)[..., None, :, :] + layer["b"]
-        msg = jax.nn.relu(pair[..., None, :] + w_type)  # (..., C, C, T, H)
-        summed = jnp.einsum("...ijt,...ijth->...ih", adjacency, msg)
-        averaged = summed / jnp.maximum(out_degree, 1.0)
+        msg = jax.nn.relu(structure.gather_nodes(flat @ w_from, edges.source)
+                          + structure.gather_nodes(flat @ w_to, edges.target)
+                          + w_type[edges.edge_type] + layer["b"])  # (B, M, H)
+        summed = structure.scatter_add_nodes(jnp.zeros_like(flat), edges.source, msg)
+        averaged = summed / jnp.maximum(out_degree, 1.0)[..., None]
         # StructureNet skips message passing entirely in a graph without edges
-        feats = jnp.where(has_edges, averaged, feats)
-        pooled.append(jnp.max(feats, axis=-2))
+        inner = jnp.where(has_edges, averaged[:, :-1], flat[:, :-1])
+        flat = structure.with_dump_row(inner)
+        pooled.append(jnp.max(inner.reshape(b, w, c, h), axis=-2))
     return jax.nn.relu(dense(params["parent"], jnp.concatenate(pooled, -1)))
 
 
@@ -65,17 +95,18 @@ def encode_tree(params: dict, batch: TreeBatch, config: ModelConfig) -> jax.Arra
     """Root codes (B, F) of a batch (teacher structure)."""
     codes = structure.with_dump_row(encode_box(params, jnp.asarray(batch.node_box, jnp.float32)))
     sem_onehot = structure.with_dump_row(jax.nn.one_hot(batch.node_sem, config.n_semantics, dtype=jnp.float32))
-    adjacency = structure.graph_adjacency(batch, config.n_edge_types)
 
     def level_step(codes, level_inputs):
-        parents, children, adj = level_inputs
+        level, parents, children = level_inputs
         child_codes = structure.gather_nodes(codes, children)
         child_sem = structure.gather_nodes(sem_onehot, children)
-        parent_codes = encode_child_graph(params, child_codes, child_sem, children >= 0, adj)
+        parent_codes = encode_child_graph(params, child_codes, child_sem, children >= 0,
+                                          level_edges(batch, level))
         return structure.scatter_nodes(codes, parents, parent_codes), None
 
-    levels = (structure.levels_first(batch.graph_node), structure.levels_first(batch.graph_children),
-              structure.levels_first(adjacency))
+    n_levels = batch.graph_node.shape[1]
+    levels = (jnp.arange(n_levels), structure.levels_first(batch.graph_node),
+              structure.levels_first(batch.graph_children))
     codes, _ = jax.lax.scan(level_step, codes, levels, reverse=True)  # deepest level first
     return codes[:, 0]
 

@@ -14,13 +14,12 @@ import optax
 
 from jaxstruct.data.batch import ADJ, TreeBatch
 from jaxstruct.model import structure
-from jaxstruct.model.boxes import (anchor_distance, box_distance, box_points, map_box,
-                                   mapped_chamfer, nearest_sample_squared, surface_weights,
-                                   symmetry_map)
+from jaxstruct.model.boxes import (anchor_distance, box_distance, box_points, map_box, mapped_chamfer,
+                                   nearest_sample_distance, nearest_sample_squared, sum_last,
+                                   surface_mean, symmetry_map)
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import TeacherForced
 
-_EPS = 1e-12
 _FAR = 1e6  # distance² standing in for a masked-out box
 
 
@@ -93,9 +92,7 @@ def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: j
     Adj: StructureNet's ``dist1.min() + dist2.min()`` = twice the closest sample pair.
     """
     to_b, to_a = mapped_chamfer(maps, box_a, box_b)
-    w_a, w_b = surface_weights(box_a[..., 3:6]), surface_weights(box_b[..., 3:6])
-    sym = (jnp.sum(to_b * w_a, -1) / (jnp.sum(w_a, -1) + _EPS)
-           + jnp.sum(to_a * w_b, -1) / (jnp.sum(w_b, -1) + _EPS))
+    sym = surface_mean(to_b, box_a[..., 3:6]) + surface_mean(to_a, box_b[..., 3:6])
     adj = 2 * jnp.min(nearest_sample_squared(box_points(box_a), box_b), axis=-1)
     exists, edge_type = jnp.asarray(batch.edge_exists), jnp.asarray(batch.edge_type)
     return {"sym": _sum_shape(jnp.where(exists & (edge_type != ADJ), sym, 0.0)),
@@ -104,9 +101,20 @@ def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: j
 
 def _nearest_in_boxes(points: jax.Array, boxes: jax.Array, box_mask: jax.Array) -> jax.Array:
     """points (B, S, Q, 3), boxes (B, S, K, 12), box_mask (B, S, K) -> (B, S, Q) distance²
-    to the nearest sample of any unmasked box."""
-    d = nearest_sample_squared(points[:, :, None], boxes)  # (B, S, K, Q)
-    return jnp.min(jnp.where(box_mask[..., None], d, _FAR), axis=-2)
+    to the nearest sample of any unmasked box.
+
+    The nearest box of each point is found without gradient by a running minimum over the
+    K boxes (elementwise: XLA:CPU is slow on a reduction over the (K, Q) distances), then
+    the distance to that box's nearest sample is recomputed with gradient.
+    """
+    best = jnp.full(points.shape[:-1], _FAR, points.dtype)
+    pick = jnp.zeros(points.shape[:-1], jnp.int32)
+    for k in range(boxes.shape[2]):
+        d = nearest_sample_distance(points, boxes[:, :, k])
+        closer = box_mask[:, :, k:k + 1] & (d < best)
+        best, pick = jnp.where(closer, d, best), jnp.where(closer, k, pick)
+    chosen = jnp.einsum("bsqk,bskc->bsqc", jax.nn.one_hot(pick, boxes.shape[2], dtype=boxes.dtype), boxes)
+    return nearest_sample_squared(points[..., None, :], chosen)[..., 0]
 
 
 def subtree_losses(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> dict[str, jax.Array]:
@@ -132,8 +140,8 @@ def subtree_losses(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> dict
     to_b = _nearest_in_boxes(pts_a, boxes_b, mask_b)
     to_a = _nearest_in_boxes(pts_b, boxes_a, mask_a)
 
-    mean_a = jnp.sum(jnp.where(pt_mask_a, to_b, 0.0), -1) / jnp.maximum(jnp.sum(pt_mask_a, -1), 1)
-    mean_b = jnp.sum(jnp.where(pt_mask_b, to_a, 0.0), -1) / jnp.maximum(jnp.sum(pt_mask_b, -1), 1)
+    mean_a = sum_last(jnp.where(pt_mask_a, to_b, 0.0)) / jnp.maximum(jnp.sum(pt_mask_a, -1), 1)
+    mean_b = sum_last(jnp.where(pt_mask_b, to_a, 0.0)) / jnp.maximum(jnp.sum(pt_mask_b, -1), 1)
     sym = (mean_a + mean_b) * jnp.asarray(batch.sub_weight, jnp.float32)
     adj = 2 * jnp.min(jnp.where(pt_mask_a, to_b, _FAR), axis=-1)
     exists = jnp.asarray(batch.sub_exists)

@@ -39,6 +39,12 @@ def scatter_nodes(x: jax.Array, index: jax.Array, values: jax.Array) -> jax.Arra
     return out.at[:, n].set(jnp.zeros((), x.dtype))
 
 
+def scatter_add_nodes(x: jax.Array, index: jax.Array, values: jax.Array) -> jax.Array:
+    """x (B, N + 1, ...) with values (B, M, ...) added at rows index (B, M); -1 adds to the dump."""
+    n = x.shape[1] - 1
+    return jax.vmap(lambda xb, ib, vb: xb.at[ib].add(vb))(x, dump_index(index, n), values)
+
+
 def graph_adjacency(batch: TreeBatch, n_edge_types: int) -> jax.Array:
     """Symmetric 0/1 typed adjacency of every child graph: (B, L, W, C, C, T) float32.
 
@@ -60,3 +66,9 @@ def graph_adjacency(batch: TreeBatch, n_edge_types: int) -> jax.Array:
 def levels_first(x: jax.Array) -> jax.Array:
     """(B, L, W, ...) -> (L, B, W, ...), the layout ``lax.scan`` runs over."""
     return jnp.moveaxis(x, 1, 0)
+
+
+def root_and_deeper(root: jax.Array, deeper: jax.Array, width: int) -> jax.Array:
+    """Per-level outputs back to (B, L, W, ...): root (B, 1, ...), deeper (L - 1, B, W, ...)."""
+    pad = [(0, 0), (0, width - 1)] + [(0, 0)] * (root.ndim - 2)
+    return jnp.concatenate([jnp.pad(root, pad)[:, None], jnp.moveaxis(deeper, 0, 1)], axis=1)
