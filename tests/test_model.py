@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import os
 
@@ -14,7 +15,7 @@ from jaxstruct.data.batch import TreeSpec, batch_to_trees, bucket_by_size, fit_s
 from jaxstruct.data.semantics import label_id, load_semantics
 from jaxstruct.io import load_shape, shape_from_dict, shape_to_dict
 from jaxstruct.model import boxes, losses
-from jaxstruct.model.decoder import match_children
+from jaxstruct.model.decoder import match_children, typed_message_sum
 from jaxstruct.model.vae import ModelConfig, decode, decoded_to_trees, encode, init_params, reconstruct
 from jaxstruct.shape import Edge, Node, count_nodes, iter_nodes, make_box, make_leaf, make_node
 from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
@@ -98,7 +99,7 @@ def shuffled(node: Node, rng: np.random.Generator) -> Node:
     perm = rng.permutation(len(node.children))  # new position p holds old child perm[p]
     new_pos = np.argsort(perm)
     children = tuple(shuffled(node.children[i], rng) for i in perm)
-    edges = tuple(e.__class__(int(new_pos[e.part_a]), int(new_pos[e.part_b]), e.type, e.params, e.dist, e.extra)
+    edges = tuple(Edge(int(new_pos[e.part_a]), int(new_pos[e.part_b]), e.type, e.params, e.dist, e.extra)
                   for e in node.edges)
     return node.replace(children=children, edges=edges)
 
@@ -157,8 +158,7 @@ def trained(config, batch):
     """A few hundred steps on the three shapes (shared by the overfit, NaN-guard and sampling tests)."""
     probe = lambda params, b, decoded: (0.0 * jnp.mean(decoded.node_box), {"probe": jnp.mean(decoded.node_box)})  # noqa: E731
     optimizer = make_optimizer(lr=3e-3, weight_decay=0.0)
-    step = make_train_step(config.__class__(**dict(config.to_dict(), variational=False)), optimizer,
-                           extra_loss=probe)
+    step = make_train_step(dataclasses.replace(config, variational=False), optimizer, extra_loss=probe)
     state = init_train_state(jax.random.key(1), config, optimizer)
     history = []
     for _ in range(N_OVERFIT_STEPS):
@@ -269,6 +269,41 @@ def test_nearest_sample_matches_brute_force():
     fast, brute, grad_fast, grad_brute = _nearest_both_ways(points, b)
     np.testing.assert_allclose(fast, brute, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(grad_fast, grad_brute, rtol=1e-3, atol=1e-3)
+
+
+def test_surface_mean_is_the_area_weighted_mean():
+    rng = np.random.default_rng(4)
+    values = jnp.asarray(rng.uniform(size=(5, 150)), jnp.float32)
+    size = jnp.asarray(rng.uniform(0.1, 1.0, (5, 3)), jnp.float32)
+    reference = jnp.sum(values * boxes.surface_weights(size), -1)
+    np.testing.assert_allclose(jax.jit(boxes.surface_mean)(values, size), reference, rtol=1e-5)
+
+
+@jax.jit
+def _typed_messages_both_ways(base, logits, w_type, mask):
+    """The decoder's message sum and its gradients, hand-written and by autodiff."""
+    def reference(base, logits, w_type):
+        msg = jax.nn.relu(base[..., None, :] + logits[..., None] * w_type)
+        return jnp.einsum("...ijt,...ijth->...ih", mask, msg)
+
+    def loss(fn):
+        return lambda *a: jnp.sum(jnp.sin(fn(*a)))
+
+    hand = lambda *a: typed_message_sum(*a, mask)  # noqa: E731
+    grads = [jax.grad(loss(f), argnums=(0, 1, 2))(base, logits, w_type) for f in (hand, reference)]
+    return hand(base, logits, w_type), reference(base, logits, w_type), grads
+
+
+def test_typed_message_sum_matches_autodiff():
+    keys = jax.random.split(jax.random.key(0), 4)
+    base = jax.random.normal(keys[0], (2, 3, 10, 10, 8))
+    logits = jax.random.normal(keys[1], (2, 3, 10, 10, 4))
+    w_type = jax.random.normal(keys[2], (4, 8))
+    mask = (jax.random.uniform(keys[3], (2, 3, 10, 10, 4)) > 0.6).astype(base.dtype)
+    hand, reference, (g_hand, g_reference) = _typed_messages_both_ways(base, logits, w_type, mask)
+    np.testing.assert_allclose(hand, reference, rtol=1e-5, atol=1e-5)
+    for a, b in zip(g_hand, g_reference):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
 
 
 def test_box_loss_zero_at_ground_truth_and_matching_recovers_permutation():
@@ -397,8 +432,10 @@ def test_config_dict_round_trip():
 def test_overfit_drives_reconstruction_down(trained):
     state, history, _ = trained
     first = np.mean([h["recon"] for h in history[:5]])
-    last = np.mean([h["recon"] for h in history[-5:]])
-    assert last < first / 5, (first, last)
+    # the median of the last 50 steps: Adam at this learning rate has the odd spike when
+    # a matching flips
+    last = np.median([h["recon"] for h in history[-50:]])
+    assert last < first / 8, (first, last)  # about 14x on x86 CPU
     assert all(h["skipped"] == 0 for h in history)
     assert "probe" in history[-1]  # the extra_loss hook reports its metrics
 
@@ -419,7 +456,7 @@ def _check_valid(tree: Node, sem) -> None:
 @pytest.mark.slow
 def test_sampling_and_reconstruction_give_valid_hierarchies(trained, config, batch, sem, trees):
     state, _, _ = trained
-    recon_config = config.__class__(**dict(config.to_dict(), variational=False))
+    recon_config = dataclasses.replace(config, variational=False)
     recon = reconstruct(state.params, batch, recon_config)
     assert len(recon) == 3
     for tree in recon:

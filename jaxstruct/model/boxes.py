@@ -43,13 +43,16 @@ def rotate_points(mat: jax.Array, points: jax.Array) -> jax.Array:
     return rotate(mat[..., None, :, :], points)
 
 
+def _unit(v: jax.Array) -> jax.Array:
+    """v / |v| with a finite gradient at 0 (padding boxes are all zeros)."""
+    return v / jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True) + 1e-24)
+
+
 def box_rotation(box: jax.Array) -> jax.Array:
     """(..., 12) -> (..., 3, 3) rotation whose columns are the unit x, y, z axes (Gram-Schmidt)."""
-    x = box[..., 6:9]
-    x = x / (jnp.linalg.norm(x, axis=-1, keepdims=True) + _EPS)
+    x = _unit(box[..., 6:9])
     y = box[..., 9:12]
-    y = y - jnp.sum(y * x, axis=-1, keepdims=True) * x
-    y = y / (jnp.linalg.norm(y, axis=-1, keepdims=True) + _EPS)
+    y = _unit(y - jnp.sum(y * x, axis=-1, keepdims=True) * x)
     return jnp.stack([x, y, jnp.cross(x, y)], axis=-1)
 
 
@@ -73,11 +76,6 @@ def surface_weights(size: jax.Array) -> jax.Array:
     blocks = [jnp.repeat(area[..., None], n, axis=-1) for area in (sx * sy, sy * sz, sx * sz)]
     w = jnp.concatenate(blocks, axis=-1)
     return w / (jnp.sum(w, axis=-1, keepdims=True) + _EPS)
-
-
-def squared_distances(p: jax.Array, q: jax.Array) -> jax.Array:
-    """(..., P, 3), (..., Q, 3) -> (..., P, Q)."""
-    return jnp.sum(jnp.square(p[..., :, None, :] - q[..., None, :, :]), axis=-1)
 
 
 def squared_distances(p: jax.Array, q: jax.Array) -> jax.Array:
@@ -230,6 +228,14 @@ def box_distance(pred: jax.Array, gt: jax.Array) -> jax.Array:
     return (surface_mean(to_pred, gt[..., 3:6]) + surface_mean(to_gt, pred[..., 3:6])) / 2
 
 
+def box_distance_value(pred: jax.Array, gt: jax.Array) -> jax.Array:
+    """``box_distance`` without gradient, cheaper (for the matching costs)."""
+    pred, gt = jax.lax.stop_gradient(pred), jax.lax.stop_gradient(gt)
+    to_pred = nearest_sample_distance(box_points(gt), pred)
+    to_gt = nearest_sample_distance(box_points(pred), gt)
+    return (surface_mean(to_pred, gt[..., 3:6]) + surface_mean(to_gt, pred[..., 3:6])) / 2
+
+
 def mapped_chamfer(affine: jax.Array, box_a: jax.Array, box_b: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Chamfer halves between box a mapped by ``affine`` and box b: (..., 150) each,
     distance² from each mapped sample of a to b's samples and from each sample of b back."""
@@ -306,7 +312,9 @@ def _rotational_map(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     ca, cb = box_a[..., None, 0:3], box_b[..., None, 0:3]
     cand = _rotation_about_axis(cand_rot, jnp.broadcast_to(ca, cand_rot.shape[:-1]),
                                 jnp.broadcast_to(cb, cand_rot.shape[:-1]))
-    to_b, to_a = mapped_chamfer(cand, box_a[..., None, :], box_b[..., None, :])
+    box_a, box_b = box_a[..., None, :], box_b[..., None, :]
+    to_b = nearest_sample_distance(apply_map(cand, box_points(box_a)), box_b)
+    to_a = nearest_sample_distance(box_points(box_b), map_box(cand, box_a))
     err = mean_last(to_b) + mean_last(to_a)
     pick = jnp.argmin(err, axis=-1)
     return jnp.take_along_axis(cand, pick[..., None, None, None], axis=-3)[..., 0, :, :]

@@ -21,7 +21,7 @@ import optax
 
 from jaxstruct.data.batch import TreeBatch
 from jaxstruct.model import structure
-from jaxstruct.model.boxes import box_distance, rotation_6d_to_box
+from jaxstruct.model.boxes import box_distance_value, rotation_6d_to_box
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.layers import dense, init_dense, split_rows
 
@@ -192,11 +192,10 @@ def match_children(gt_boxes: jax.Array, gt_exists: jax.Array, slot_boxes: jax.Ar
     gt_boxes (..., C, 12), gt_exists (..., C), slot_boxes (..., C, 12) -> (..., C) slot index
     of every ground-truth child (padding children get the left-over slots). Cost: the box loss.
     """
-    cost = box_distance(slot_boxes[..., None, :, :], gt_boxes[..., :, None, :])  # (..., gt, slot)
-    cost = jax.lax.stop_gradient(jnp.where(gt_exists[..., :, None], cost, 0.0))
+    cost = box_distance_value(slot_boxes[..., None, :, :], gt_boxes[..., :, None, :])  # (..., gt, slot)
+    cost = jnp.where(gt_exists[..., :, None], cost, 0.0)
     c = cost.shape[-1]
-    # the barrier keeps XLA from recomputing the costs inside the solver's loops
-    flat = jax.lax.optimization_barrier(cost.reshape(-1, c, c))
+    flat = cost.reshape(-1, c, c)
 
     def assign(matrix):
         rows, cols = optax.assignment.hungarian_algorithm(matrix)
