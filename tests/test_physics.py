@@ -9,7 +9,7 @@ import pytest
 
 from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces
 from jaxstruct.io import load_shape
-from jaxstruct.physics.moi import PhysicsConfig, dual_problem, shape_physics
+from jaxstruct.physics.moi import PhysicsConfig, dual_problem, physics_loss, shape_physics
 from jaxstruct.physics.pipeline import bucket_for, score_shapes, stack_padded
 from jaxstruct.physics.solver import (Relaxation, dual_gradient, dual_hessian, dual_objective,
                                       primal_from_dual, solve_dual)
@@ -31,12 +31,6 @@ def short_leg(boxes, lift=0.05):
     out = boxes.copy()
     out[2, 1] += lift
     return out
-
-
-# One compiled single-shape function (bucket 8 parts / 64 vertices) for gradient checks.
-@jax.jit
-def _physics_fixed(boxes, structure):
-    return shape_physics(boxes, structure, CONFIG)
 
 
 def padded(boxes):
@@ -174,15 +168,21 @@ def _central_difference(fn, boxes, rows, h=1e-6):
     return out
 
 
+# One compiled single-shape loss (bucket 8 parts) for the finite-difference checks.
+@jax.jit
+def _loss_fixed_jit(boxes, structure):
+    return physics_loss(boxes, structure, CONFIG)[0]
+
+
 def _loss_fixed(structure):
-    return lambda boxes: float(sum(_physics_fixed(jnp.asarray(pad_boxes(boxes, 8)), structure)[:2]))
+    return lambda boxes: float(_loss_fixed_jit(jnp.asarray(pad_boxes(boxes, 8)), structure))
 
 
 @pytest.mark.parametrize("case", ["short_leg", "overhang"])
 def test_gradient_matches_finite_differences_with_fixed_interfaces(chair_boxes, case):
     boxes = short_leg(chair_boxes) if case == "short_leg" else overhang(0.7)
     b, structure = padded(boxes)
-    grad = np.asarray(jax.grad(lambda x: sum(shape_physics(x, structure, CONFIG)[:2]))(b))[: len(boxes)]
+    grad = np.asarray(jax.grad(lambda x: physics_loss(x, structure, CONFIG)[0])(b))[: len(boxes)]
     rows = list(range(len(boxes)))[:3]
     fd = _central_difference(_loss_fixed(structure), boxes, rows)
     scale = np.abs(grad).max()

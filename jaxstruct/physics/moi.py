@@ -1,7 +1,7 @@
 """Measure of Infeasibility and Hover Penalty of one shape, as jittable, differentiable functions.
 
-``shape_physics(boxes, structure)`` is the single-shape function; ``batch_physics`` is its vmap
-over padded, bucketed batches. Units are the shape's own: weight = box volume (density 1), so the
+``shape_physics(boxes, structure)`` is the single-shape function; ``jaxstruct.physics.pipeline``
+vmaps and jits it over padded, bucketed batches. Units are the shape's own: weight = box volume (density 1), so the
 MOI (sum of squared tension forces) scales as volume squared.
 """
 
@@ -111,10 +111,8 @@ def shape_physics(boxes: jnp.ndarray, structure: ContactStructure,
 
 
 def physics_loss(boxes: jnp.ndarray, structure: ContactStructure,
-                 config: PhysicsConfig = PhysicsConfig()) -> jnp.ndarray:
-    """MOI + Hover Penalty of one shape, the quantity ``moi --grad`` differentiates."""
+                 config: PhysicsConfig = PhysicsConfig()) -> tuple[jnp.ndarray, PhysicsResult]:
+    """``(MOI + Hover Penalty, result)`` of one shape: the loss ``moi --grad`` differentiates,
+    shaped for ``jax.value_and_grad(..., has_aux=True)``."""
     result = shape_physics(boxes, structure, config)
-    return result.moi + result.hover_penalty
-
-
-batch_physics = jax.vmap(shape_physics, in_axes=(0, 0, None))
+    return result.moi + result.hover_penalty, result

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.geometry.interfaces import Interfaces, compute_interfaces
-from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, shape_physics
+from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, physics_loss, shape_physics
 from jaxstruct.physics.system import ContactStructure, force_system, pad_boxes, pad_structure
 
 
@@ -71,11 +71,7 @@ def compiled_physics(config: PhysicsConfig, with_grad: bool):
     if not with_grad:
         return jax.jit(jax.vmap(lambda b, s: shape_physics(b, s, config)))
 
-    def loss_with_result(boxes, structure):
-        result = shape_physics(boxes, structure, config)
-        return result.moi + result.hover_penalty, result
-
-    value_and_grad = jax.vmap(jax.value_and_grad(loss_with_result, has_aux=True))
+    value_and_grad = jax.vmap(jax.value_and_grad(lambda b, s: physics_loss(b, s, config), has_aux=True))
     return jax.jit(lambda b, s: (lambda out: (out[0][1], out[1]))(value_and_grad(b, s)))
 
 
