@@ -15,7 +15,8 @@ from jaxstruct.data.batch import TreeSpec, batch_to_trees, bucket_by_size, fit_s
 from jaxstruct.data.semantics import label_id, load_semantics
 from jaxstruct.io import load_shape, shape_from_dict, shape_to_dict
 from jaxstruct.model import boxes, losses
-from jaxstruct.model.decoder import match_children, typed_message_sum
+from jaxstruct.model import decoder as dec
+from jaxstruct.model.decoder import match_children
 from jaxstruct.model.vae import ModelConfig, decode, decoded_to_trees, encode, init_params, reconstruct
 from jaxstruct.shape import Edge, Node, count_nodes, iter_nodes, make_box, make_leaf, make_node
 from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
@@ -207,7 +208,7 @@ def test_batch_layout_of_example(sem):
     assert b.graph_node[0, 0, 0] == 0 and b.graph_children[0, 0, 0, :4].tolist() == [1, 2, 3, -1]
     assert b.edge_exists.sum() == 40 and sorted(set(b.edge_type[0, b.edge_exists[0]])) == [0, 1, 2, 3]
     # seat–base adjacency: the base is inner, so leaf boxes of both sides form a subtree term
-    assert b.sub_exists.sum() == 4 and not b.sub_is_sym[0, b.sub_exists[0]].any()
+    assert b.adj_exists.sum() == 4 and b.sub_exists.sum() == 0
 
 
 @pytest.mark.skipif(not HAS_SYNTH, reason="jaxstruct.data.synth not present")
@@ -279,30 +280,75 @@ def test_surface_mean_is_the_area_weighted_mean():
     np.testing.assert_allclose(jax.jit(boxes.surface_mean)(values, size), reference, rtol=1e-5)
 
 
-@jax.jit
-def _typed_messages_both_ways(base, logits, w_type, mask):
-    """The decoder's message sum and its gradients, hand-written and by autodiff."""
-    def reference(base, logits, w_type):
-        msg = jax.nn.relu(base[..., None, :] + logits[..., None] * w_type)
-        return jnp.einsum("...ijt,...ijth->...ih", mask, msg)
+def _dense_child_decoder(params, latent, graph_valid, config, keep=None):
+    """StructureNet's GNNChildDecoder written densely over all (i, j, type) slot pairs: the
+    reference for the decoder's flat edge list. ``keep`` (G, C, C, T) restricts the edges."""
+    p = params["child"]
+    c, h = config.max_children, config.hidden_size
+    feats = jax.nn.relu(latent @ p["parent"]["w"] + p["parent"]["b"]).reshape(-1, c, h)
+    exists = (feats @ p["exists"]["w"] + p["exists"]["b"])[..., 0]
+    pair_in = jnp.concatenate([jnp.broadcast_to(feats[:, :, None], (len(feats), c, c, h)),
+                               jnp.broadcast_to(feats[:, None], (len(feats), c, c, h))], -1)
+    pair = jax.nn.relu(pair_in @ p["edge_latent"]["w"] + p["edge_latent"]["b"])
+    logits = pair @ p["edge_exists"]["w"] + p["edge_exists"]["b"]
+    present = (exists > 0) & graph_valid[:, None]
+    mask = (logits > 0) & present[:, :, None, None] & present[:, None, :, None]
+    if keep is not None:
+        mask = mask & keep
+    mask = mask.astype(feats.dtype)
+    has_edges = jnp.any(mask > 0, axis=(1, 2, 3))[:, None, None]
+    degree = jnp.sum(mask, axis=(2, 3))[..., None]
+    rounds = [feats]
+    for layer in p["message"]:
+        t = logits.shape[-1]
+        one_hot = jnp.eye(t)[None, None, None] * logits[..., None]  # (G, C, C, T, T)
+        inputs = jnp.concatenate([jnp.broadcast_to(feats[:, :, None, None], (len(feats), c, c, t, h)),
+                                  jnp.broadcast_to(feats[:, None, :, None], (len(feats), c, c, t, h)),
+                                  jnp.broadcast_to(pair[:, :, :, None], (len(feats), c, c, t, h)), one_hot], -1)
+        msg = jax.nn.relu(inputs @ layer["w"] + layer["b"])  # (G, C, C, T, H)
+        summed = jnp.einsum("gijt,gijth->gih", mask, msg)
+        feats = jnp.where(has_edges, summed / jnp.maximum(degree, 1.0), feats)
+        rounds.append(feats)
+    feats = jax.nn.relu(jnp.concatenate(rounds, -1) @ p["child"]["w"] + p["child"]["b"])
+    return (jax.nn.relu(feats @ p["child2"]["w"] + p["child2"]["b"]), feats @ p["sem"]["w"] + p["sem"]["b"],
+            exists, logits)
+
+
+@pytest.mark.parametrize("per_graph", [400, 4])
+def test_decoder_edge_list_matches_dense_message_passing(per_graph):
+    """With room for every edge the flat edge list is StructureNet's dense message passing
+    (values and gradients); with a small budget it keeps exactly each shape's most confident
+    edges."""
+    config = ModelConfig(feature_size=16, hidden_size=16, message_edges_per_graph=per_graph)
+    params = dec.init_decoder(jax.random.key(3), config)
+    params["child"]["exists"]["b"] = params["child"]["exists"]["b"] + 2.0  # most slots present
+    latent = 3 * jax.random.normal(jax.random.key(4), (2, 3, 16))  # 2 shapes x 3 graphs
+    valid = jnp.array([[True, True, False], [True, True, True]])
+    flat_latent, flat_valid = latent.reshape(6, 16), valid.reshape(6)
+    keep = None
+    if per_graph < 400:
+        _, _, exists, logits = _dense_child_decoder(params, flat_latent, flat_valid, config)
+        present = np.asarray((exists > 0) & flat_valid[:, None])
+        edge = (np.asarray(logits) > 0) & present[:, :, None, None] & present[:, None, :, None]
+        score = np.where(edge, np.asarray(logits), -np.inf).reshape(2, -1)
+        assert (np.isfinite(score).sum(1) > per_graph * 3).all()  # the budget binds in both shapes
+        keep = np.zeros(score.shape, bool)
+        for b in range(2):
+            keep[b, np.argsort(-score[b], kind="stable")[:per_graph * 3]] = True
+        keep = jnp.asarray(keep.reshape(logits.shape))
 
     def loss(fn):
-        return lambda *a: jnp.sum(jnp.sin(fn(*a)))
+        return lambda params: sum(jnp.sum(jnp.sin(x)) for x in fn(params))
 
-    hand = lambda *a: typed_message_sum(*a, mask)  # noqa: E731
-    grads = [jax.grad(loss(f), argnums=(0, 1, 2))(base, logits, w_type) for f in (hand, reference)]
-    return hand(base, logits, w_type), reference(base, logits, w_type), grads
+    def flat(params):
+        out = dec.decode_children(params, latent, valid, config)
+        return tuple(x.reshape((6,) + x.shape[2:]) for x in out)
 
-
-def test_typed_message_sum_matches_autodiff():
-    keys = jax.random.split(jax.random.key(0), 4)
-    base = jax.random.normal(keys[0], (2, 3, 10, 10, 8))
-    logits = jax.random.normal(keys[1], (2, 3, 10, 10, 4))
-    w_type = jax.random.normal(keys[2], (4, 8))
-    mask = (jax.random.uniform(keys[3], (2, 3, 10, 10, 4)) > 0.6).astype(base.dtype)
-    hand, reference, (g_hand, g_reference) = _typed_messages_both_ways(base, logits, w_type, mask)
-    np.testing.assert_allclose(hand, reference, rtol=1e-5, atol=1e-5)
-    for a, b in zip(g_hand, g_reference):
+    dense = lambda params: _dense_child_decoder(params, flat_latent, flat_valid, config, keep)  # noqa: E731
+    for a, b in zip(jax.jit(flat)(params), jax.jit(dense)(params)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    g_flat, g_dense = (jax.jit(jax.grad(loss(f)))(params) for f in (flat, dense))
+    for a, b in zip(jax.tree.leaves(g_flat), jax.tree.leaves(g_dense)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
 
 
@@ -347,6 +393,36 @@ def test_symmetry_maps_carry_a_onto_b(edge_type):
     affine = jnp.asarray(np.concatenate([lin, shift[:, None]], 1), jnp.float32)
     to_b, to_a = _recovered_map_error(affine, jnp.asarray(a), edge_type)
     assert float(jnp.max(to_b)) < 1e-8 and float(jnp.max(to_a)) < 1e-8
+
+
+def test_subtree_terms_match_brute_force(sem):
+    """Subtree adjacency (closest leaf samples) and symmetry (mapped descendants' chamfer)
+    against all-pairs sample distances, on perturbed boxes of the armchair."""
+    chair = armchair()
+    b = trees_to_batch([chair], fit_spec([chair]), sem)
+    assert b.adj_exists.sum() > 0 and b.sub_exists.sum() == 1
+    rng = np.random.default_rng(5)
+    node_box = jnp.asarray(b.node_box + rng.normal(0, 0.02, b.node_box.shape), jnp.float32)
+    fake = losses.TeacherForced(*([None] * 8))._replace(node_box=node_box)
+    _, _, maps = losses.edge_maps(fake, b)
+    adj = float(losses.subtree_adjacency(fake, b)[0])
+    sym = float(losses.subtree_symmetry(fake, b, maps)[0])
+
+    points = np.asarray(boxes.box_points(node_box[0]), np.float64)  # (N, 150, 3)
+    def d2(p, q):
+        return np.sum((p[:, None] - q[None]) ** 2, -1)
+    expected_adj = 0.0
+    for t in np.flatnonzero(b.adj_exists[0]):
+        pairs = np.flatnonzero(b.adj_pair_term[0] == t)
+        expected_adj += 2 * min(d2(points[b.adj_pair_a[0, k]], points[b.adj_pair_b[0, k]]).min() for k in pairs)
+    (t,) = np.flatnonzero(b.sub_exists[0])
+    side_a, side_b = (n[n >= 0] for n in (b.sub_nodes_a[0, t], b.sub_nodes_b[0, t]))
+    mapped = np.asarray(boxes.box_points(boxes.map_box(maps[0, b.sub_edge[0, t]], node_box[0, side_a])))
+    pa, pb = mapped.reshape(-1, 3), points[side_b].reshape(-1, 3)
+    d = d2(pa, pb)
+    expected_sym = (d.min(1).mean() + d.min(0).mean()) * b.sub_weight[0, t]
+    np.testing.assert_allclose(adj, expected_adj, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(sym, expected_sym, rtol=1e-3, atol=1e-7)
 
 
 def test_sibling_losses_vanish_on_exact_ground_truth(sem):

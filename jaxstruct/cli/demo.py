@@ -1,7 +1,9 @@
-"""``jaxstruct demo --out DIR``: the main job on the embedded default data.
+"""``jaxstruct demo --out DIR``: the main job on the embedded default data, in a few minutes.
 
-For now (the physics core): synthesise a few chairs, feasible and with each defect, plus the real
-PartNet example; score them (MOI, Hover Penalty); write a render per shape and a summary.
+Synthesise the smoke config's procedural chairs and train the box VAE on them
+(``DIR/run``), sample chairs from the trained model (``DIR/samples``), score every sample
+and the real PartNet example with the physics core (MOI, Hover Penalty), and write a render
+per shape (``DIR/renders``) and a summary (``DIR/summary.json``, ``DIR/summary.txt``).
 """
 
 from __future__ import annotations
@@ -11,57 +13,127 @@ import os
 
 # One real PartNet chair (StructureNet's example_boxshape.json, MIT licence, Kaichun Mo et al.).
 EXAMPLE_CHAIR = os.path.join(os.path.dirname(os.path.dirname(__file__)), "data", "partnet_chair_example.json")
-DEMO_DEFECTS = ((), ("hovering",), ("short_leg",), ("overhanging_back",), ("tilted_legs",))
+DEMO_CONFIG = "smoke"
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="run the main job on the embedded data, writing to --out")
-    p.add_argument("--out", default="out")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--per-kind", type=int, default=2, help="chairs per defect kind")
+    p = sub.add_parser("demo", help="train on the embedded data, sample, score the samples' physics; "
+                                    "writes to --out")
+    p.add_argument("--out", default="out", help="output directory (default out/)")
+    p.add_argument("--samples", type=int, default=16, help="chairs to sample (default 16)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampled latents (default 0)")
+    p.add_argument("--no-progress", action="store_true", help="no training progress bar")
+    p.add_argument("overrides", nargs="*", metavar="section.key=value",
+                   help=f"overrides of the {DEMO_CONFIG} training config, e.g. train.epochs=2")
     p.set_defaults(handler=run)
 
 
+def _train(args) -> dict:
+    from jaxstruct.cli import UsageError
+    from jaxstruct.train.config import ConfigError, load_config, resolve_config_path
+    from jaxstruct.train.loop import TrainError, train
+
+    overrides = list(args.overrides) + (["train.progress=false"] if args.no_progress else [])
+    for text in overrides:
+        if "=" not in text:
+            raise UsageError(f"'{text}' is not an override (expected section.key=value)")
+    try:
+        config = load_config(resolve_config_path(DEMO_CONFIG), overrides)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+    run_dir = os.path.join(args.out, "run")
+    if os.path.isdir(run_dir):  # a demo starts afresh: the run directory is ours
+        import shutil
+
+        shutil.rmtree(run_dir)
+    try:
+        return train(config, run_dir)
+    except TrainError as e:
+        raise UsageError(str(e)) from None
+
+
+def _summary_row(name: str, shape, score, png: str) -> dict:
+    import numpy as np
+
+    from jaxstruct.physics.solver import status_message
+    from jaxstruct.shape import count_nodes
+
+    return {"name": name, "nodes": count_nodes(shape), "parts": score.interfaces.n_parts,
+            "interfaces": score.interfaces.n_interfaces, "moi": score.moi,
+            "hover_penalty": score.hover_penalty, "hovering_parts": int((~score.grounded).sum()),
+            "grad_norm": float(np.linalg.norm(score.grad)), "residual": score.residual,
+            "status": status_message(score.status), "render": png}
+
+
+def format_table(rows: list[dict]) -> str:
+    lines = [f"{'shape':<18} {'nodes':>5} {'parts':>5} {'MOI':>11} {'hover':>8} {'hovering':>8} {'|dMOI|':>10}"]
+    lines += [f"{r['name']:<18} {r['nodes']:>5} {r['parts']:>5} {r['moi']:>11.4g} {r['hover_penalty']:>8.3g} "
+              f"{r['hovering_parts']:>8} {r['grad_norm']:>10.3g}" for r in rows]
+    return "\n".join(lines)
+
+
 def run(args) -> int:
+    from jaxstruct.cli import UsageError
+
+    if args.samples < 1:
+        raise UsageError(f"--samples must be at least 1 (got {args.samples})")
+    try:
+        os.makedirs(args.out, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"--out {args.out}: cannot create directory ({e.strerror or e})") from None
+    summary = _train(args)
+
+    from jaxstruct.cli.train import format_summary
+    from jaxstruct.train.inference import load_trained, sample_trees
+
+    print(format_summary(summary))
+    model = load_trained(summary["checkpoint"])
+    samples = sample_trees(model, args.samples, seed=args.seed)
+
     import jax
 
-    jax.config.update("jax_enable_x64", True)
+    jax.config.update("jax_enable_x64", True)  # the physics runs in float64 (training above did not)
     import numpy as np
 
     from jaxstruct.cli.render import render_shape
-    from jaxstruct.data.synth import generate_chair
     from jaxstruct.io import load_shape, save_shape
     from jaxstruct.physics.pipeline import score_shapes
-    from jaxstruct.physics.solver import status_message
     from jaxstruct.shape import leaf_boxes
 
-    shapes_dir = os.path.join(args.out, "shapes")
-    renders_dir = os.path.join(args.out, "renders")
+    named = [(f"sample_{i:02d}", tree) for i, tree in enumerate(samples)]
+    named.append(("partnet_example", load_shape(EXAMPLE_CHAIR)))
+    scores = score_shapes([leaf_boxes(s) for _, s in named], with_grad=True)
+    shapes_dir, renders_dir = os.path.join(args.out, "samples"), os.path.join(args.out, "renders")
     os.makedirs(shapes_dir, exist_ok=True)
     os.makedirs(renders_dir, exist_ok=True)
-    named = [("partnet_example", load_shape(EXAMPLE_CHAIR))]
-    for defects in DEMO_DEFECTS:
-        for i in range(args.per_kind):
-            rng = np.random.default_rng([args.seed, len(named), i])
-            named.append((f"{'_'.join(defects) or 'feasible'}_{i}", generate_chair(rng, defects=defects)))
-    scores = score_shapes([leaf_boxes(s) for _, s in named], with_grad=True)
     rows = []
     for (name, shape), score in zip(named, scores):
-        save_shape(shape, os.path.join(shapes_dir, f"{name}.json"))
+        if name.startswith("sample_"):
+            save_shape(shape, os.path.join(shapes_dir, f"{name}.json"))
         png = os.path.join(renders_dir, f"{name}.png")
         render_shape(shape, png, title=f"{name}: MOI {score.moi:.3g}, HP {score.hover_penalty:.3g}", score=score)
-        rows.append({"name": name, "moi": score.moi, "hover_penalty": score.hover_penalty,
-                     "residual": score.residual, "status": status_message(score.status),
-                     "n_parts": score.interfaces.n_parts, "n_interfaces": score.interfaces.n_interfaces,
-                     "hovering_parts": int((~score.grounded).sum()),
-                     "grad_norm": float(np.linalg.norm(score.grad)), "render": png})
+        rows.append(_summary_row(name, shape, score, png))
+    sampled = rows[:-1]
+    overview = {
+        "training": {k: summary.get(k) for k in ("run_dir", "steps", "wall_s", "shapes_per_s", "final_train",
+                                                 "final_val", "checkpoint")},
+        "samples": {"n": len(sampled),
+                    "mean_parts": float(np.mean([r["parts"] for r in sampled])),
+                    "mean_moi": float(np.mean([r["moi"] for r in sampled])),
+                    "median_moi": float(np.median([r["moi"] for r in sampled])),
+                    "with_hovering_parts": sum(r["hovering_parts"] > 0 for r in sampled),
+                    "hovering_parts": sum(r["hovering_parts"] for r in sampled)},
+        "shapes": rows,
+    }
     with open(os.path.join(args.out, "summary.json"), "w") as f:
-        json.dump(rows, f, indent=1)
-    lines = [f"{'shape':<28} {'parts':>5} {'MOI':>11} {'hover':>8} {'hovering':>8} {'|grad|':>10}"]
-    lines += [f"{r['name']:<28} {r['n_parts']:>5} {r['moi']:>11.4g} {r['hover_penalty']:>8.3g} "
-              f"{r['hovering_parts']:>8} {r['grad_norm']:>10.3g}" for r in rows]
+        json.dump(overview, f, indent=1)
+    s = overview["samples"]
+    table = format_table(rows) + (
+        f"\n\n{s['n']} samples: {s['mean_parts']:.1f} parts on average, mean MOI {s['mean_moi']:.4g} "
+        f"(median {s['median_moi']:.4g}), {s['with_hovering_parts']} with hovering parts "
+        f"({s['hovering_parts']} parts in all)")
     with open(os.path.join(args.out, "summary.txt"), "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    print(f"wrote {len(rows)} shapes, renders and summary.json to {args.out}/")
+        f.write(table + "\n")
+    print(table)
+    print(f"wrote the run, {len(sampled)} samples, {len(rows)} renders and summary.json to {args.out}/")
     return 0

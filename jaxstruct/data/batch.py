@@ -9,8 +9,11 @@ Layout of one shape (all arrays get a leading batch axis ``B``):
   index is ``level * W + w``. The model runs one vectorised step per level;
 * the edge list of each graph, concatenated in file order and padded to ``E = max_edges``;
 * subtree terms: StructureNet's structure-consistency losses between the subtrees of two
-  related siblings (symmetric inner siblings; adjacent siblings one of which is inner),
-  padded to ``S = max_subtree_terms`` terms of at most ``K = max_subtree_boxes`` boxes a side.
+  related siblings. Symmetry terms (symmetric inner siblings) are padded to ``S =
+  max_subtree_terms`` terms of at most ``K = max_subtree_boxes`` boxes a side; adjacency
+  terms (adjacent siblings, one of them inner) compare every leaf of one side with every
+  leaf of the other, so they are stored as a flat list of ``P = max_adj_pairs`` leaf pairs,
+  each naming its term (at most ``A = max_adj_terms`` terms).
 
 The arrays are host numpy (boxes float64, so ``batch_to_trees`` round-trips exactly);
 ``jax.jit`` moves them to the device in float32.
@@ -39,8 +42,10 @@ class TreeSpec(NamedTuple):
     max_nodes: int = 32
     level_width: int = 8  # inner nodes per depth level
     max_edges: int = 96
-    max_subtree_terms: int = 16
+    max_subtree_terms: int = 16  # subtree symmetry terms
     max_subtree_boxes: int = 8
+    max_adj_terms: int = 16  # subtree adjacency terms
+    max_adj_pairs: int = 64  # their leaf pairs
 
     @property
     def n_levels(self) -> int:
@@ -74,12 +79,15 @@ class TreeBatch(NamedTuple):
     edge_params: np.ndarray  # (B, E, 7) float64, zero padded
     edge_n_params: np.ndarray  # (B, E) int32
     edge_dist: np.ndarray  # (B, E) float64, NaN where the file has no dist
-    sub_exists: np.ndarray  # (B, S) bool
+    sub_exists: np.ndarray  # (B, S) bool: subtree symmetry terms
     sub_edge: np.ndarray  # (B, S) int32 the sibling edge the term belongs to
-    sub_is_sym: np.ndarray  # (B, S) bool: symmetry term (else adjacency)
-    sub_weight: np.ndarray  # (B, S) float64: (s1 + s2) / 2 subtree sizes for sym, 1 for adj
+    sub_weight: np.ndarray  # (B, S) float64: (s1 + s2) / 2, the two subtrees' sizes
     sub_nodes_a: np.ndarray  # (B, S, K) int32 boxes of part_a's subtree side
     sub_nodes_b: np.ndarray  # (B, S, K) int32
+    adj_exists: np.ndarray  # (B, A) bool: subtree adjacency terms
+    adj_pair_term: np.ndarray  # (B, P) int32 the adjacency term of a leaf pair
+    adj_pair_a: np.ndarray  # (B, P) int32 leaf of part_a's subtree
+    adj_pair_b: np.ndarray  # (B, P) int32 leaf of part_b's subtree
 
     @property
     def batch_size(self) -> int:
@@ -115,7 +123,8 @@ class _Structure(NamedTuple):
     level_slot: dict[int, tuple[int, int]]  # inner node -> (level, w)
     descendants: list[list[int]]  # proper descendants, breadth-first
     leaves: list[list[int]]  # leaves of the subtree (the node itself for a leaf)
-    subtree_terms: list[tuple[int, bool, float, list[int], list[int]]]  # edge, sym, w, A, B
+    sym_terms: list[tuple[int, float, list[int], list[int]]]  # edge, weight, descendants of a, of b
+    adj_terms: list[tuple[list[int], list[int]]]  # leaves of a, of b
     max_depth: int
     level_width: int
     max_children: int
@@ -142,7 +151,7 @@ def _analyse(root: Node) -> _Structure:
             w = per_level.get(item.depth, 0)
             per_level[item.depth] = w + 1
             level_slot[i] = (item.depth, w)
-    terms = []
+    sym_terms, adj_terms = [], []
     edge_no = 0
     for i, item in enumerate(flat):
         for edge in item.node.edges:
@@ -151,14 +160,14 @@ def _analyse(root: Node) -> _Structure:
                 na, nb = kids[edge.part_a], kids[edge.part_b]
                 inner_a, inner_b = bool(child_index[na]), bool(child_index[nb])
                 if edge.type == "ADJ" and (inner_a or inner_b):
-                    terms.append((edge_no, False, 1.0, leaves[na], leaves[nb]))
+                    adj_terms.append((leaves[na], leaves[nb]))
                 elif edge.type != "ADJ" and inner_a and inner_b:
                     weight = (len(descendants[na]) + 1 + len(descendants[nb]) + 1) / 2
-                    terms.append((edge_no, True, weight, descendants[na], descendants[nb]))
+                    sym_terms.append((edge_no, weight, descendants[na], descendants[nb]))
             edge_no += 1
     return _Structure(
         flat=flat, child_index=child_index, level_slot=level_slot, descendants=descendants,
-        leaves=leaves, subtree_terms=terms,
+        leaves=leaves, sym_terms=sym_terms, adj_terms=adj_terms,
         max_depth=max(item.depth for item in flat) + 1,
         level_width=max([w for d, w in per_level.items() if d > 0], default=0),
         max_children=max(len(c) for c in child_index))
@@ -171,14 +180,20 @@ def fit_spec(nodes: Sequence[Node], spec: TreeSpec = TreeSpec()) -> TreeSpec:
     """
     stats = [_analyse(n) for n in nodes]
     n_edges = [sum(len(f.node.edges) for f in s.flat) for s in stats]
-    sides = [len(side) for s in stats for t in s.subtree_terms for side in (t[3], t[4])]
+    sides = [len(side) for s in stats for t in s.sym_terms for side in t[2:]]
     return spec._replace(
         max_depth=max(s.max_depth for s in stats),
         max_nodes=max(len(s.flat) for s in stats),
         level_width=max(1, max(s.level_width for s in stats)),
         max_edges=max(1, max(n_edges)),
-        max_subtree_terms=max(1, max(len(s.subtree_terms) for s in stats)),
-        max_subtree_boxes=max([1] + sides))
+        max_subtree_terms=max(1, max(len(s.sym_terms) for s in stats)),
+        max_subtree_boxes=max([1] + sides),
+        max_adj_terms=max(1, max(len(s.adj_terms) for s in stats)),
+        max_adj_pairs=max(1, max(_adj_pair_count(s) for s in stats)))
+
+
+def _adj_pair_count(structure: _Structure) -> int:
+    return sum(len(a) * len(b) for a, b in structure.adj_terms)
 
 
 def _check(structure: _Structure, spec: TreeSpec, sem: Semantics) -> list[int]:
@@ -211,10 +226,16 @@ def _check(structure: _Structure, spec: TreeSpec, sem: Semantics) -> list[int]:
     n_edges = sum(len(f.node.edges) for f in flat)
     if n_edges > spec.max_edges:
         raise ValueError(f"{flat[0].path}: {n_edges} edges, more than TreeSpec.max_edges={spec.max_edges}")
-    if len(structure.subtree_terms) > spec.max_subtree_terms:
-        raise ValueError(f"{flat[0].path}: {len(structure.subtree_terms)} subtree terms, more than "
-                         f"TreeSpec.max_subtree_terms={spec.max_subtree_terms}")
-    for _, _, _, side_a, side_b in structure.subtree_terms:
+    if len(structure.sym_terms) > spec.max_subtree_terms:
+        raise ValueError(f"{flat[0].path}: {len(structure.sym_terms)} subtree symmetry terms, more "
+                         f"than TreeSpec.max_subtree_terms={spec.max_subtree_terms}")
+    if len(structure.adj_terms) > spec.max_adj_terms:
+        raise ValueError(f"{flat[0].path}: {len(structure.adj_terms)} subtree adjacency terms, more "
+                         f"than TreeSpec.max_adj_terms={spec.max_adj_terms}")
+    if _adj_pair_count(structure) > spec.max_adj_pairs:
+        raise ValueError(f"{flat[0].path}: {_adj_pair_count(structure)} subtree adjacency leaf pairs, "
+                         f"more than TreeSpec.max_adj_pairs={spec.max_adj_pairs}")
+    for _, _, side_a, side_b in structure.sym_terms:
         for side in (side_a, side_b):
             if len(side) > spec.max_subtree_boxes:
                 raise ValueError(f"{flat[side[0]].path}: its subtree term side has {len(side)} boxes, "
@@ -228,7 +249,7 @@ def _check(structure: _Structure, spec: TreeSpec, sem: Semantics) -> list[int]:
 def _empty_batch(batch_size: int, spec: TreeSpec) -> TreeBatch:
     b, n, c = batch_size, spec.max_nodes, spec.max_children
     lv, w, e = spec.n_levels, spec.level_width, spec.max_edges
-    s, k = spec.max_subtree_terms, spec.max_subtree_boxes
+    s, k, p = spec.max_subtree_terms, spec.max_subtree_boxes, spec.max_adj_pairs
 
     def full(shape, value, dtype):
         return np.full(shape, value, dtype=dtype)
@@ -248,8 +269,10 @@ def _empty_batch(batch_size: int, spec: TreeSpec) -> TreeBatch:
         edge_type=full((b, e), 0, np.int32), edge_params=full((b, e, MAX_EDGE_PARAMS), 0.0, np.float64),
         edge_n_params=full((b, e), 0, np.int32), edge_dist=full((b, e), np.nan, np.float64),
         sub_exists=full((b, s), False, bool), sub_edge=full((b, s), -1, np.int32),
-        sub_is_sym=full((b, s), False, bool), sub_weight=full((b, s), 0.0, np.float64),
-        sub_nodes_a=full((b, s, k), -1, np.int32), sub_nodes_b=full((b, s, k), -1, np.int32))
+        sub_weight=full((b, s), 0.0, np.float64),
+        sub_nodes_a=full((b, s, k), -1, np.int32), sub_nodes_b=full((b, s, k), -1, np.int32),
+        adj_exists=full((b, spec.max_adj_terms), False, bool), adj_pair_term=full((b, p), -1, np.int32), adj_pair_a=full((b, p), -1, np.int32),
+        adj_pair_b=full((b, p), -1, np.int32))
 
 
 def _fill_shape(out: TreeBatch, b: int, structure: _Structure, sem_ids: list[int], spec: TreeSpec) -> None:
@@ -283,13 +306,16 @@ def _fill_shape(out: TreeBatch, b: int, structure: _Structure, sem_ids: list[int
                 out.edge_dist[b, edge_no] = edge.dist
             edge_no += 1
     # Edges were numbered in breadth-first node order above and in _analyse alike.
-    for t, (edge, is_sym, weight, side_a, side_b) in enumerate(structure.subtree_terms):
+    for t, (edge, weight, side_a, side_b) in enumerate(structure.sym_terms):
         out.sub_exists[b, t] = True
         out.sub_edge[b, t] = edge
-        out.sub_is_sym[b, t] = is_sym
         out.sub_weight[b, t] = weight
         out.sub_nodes_a[b, t, :len(side_a)] = side_a
         out.sub_nodes_b[b, t, :len(side_b)] = side_b
+    out.adj_exists[b, :len(structure.adj_terms)] = True
+    pairs = [(t, a, c) for t, (side_a, side_b) in enumerate(structure.adj_terms) for a in side_a for c in side_b]
+    for k, (t, a, c) in enumerate(pairs):
+        out.adj_pair_term[b, k], out.adj_pair_a[b, k], out.adj_pair_b[b, k] = t, a, c
 
 
 def trees_to_batch(nodes: Sequence[Node], spec: TreeSpec, sem: Semantics | None = None,

@@ -26,6 +26,9 @@ class ModelConfig:
     n_edge_types: int = 4  # ADJ, ROT_SYM, TRANS_SYM, REF_SYM
     num_gnn_iterations: int = 2
     num_dec_gnn_iterations: int = 2
+    # decoder message passing: at most this many predicted edges per child graph, on average
+    # over a shape's graphs of a level, the most confident kept (StructureNet: all, C * C * T)
+    message_edges_per_graph: int = 16
     variational: bool = True
     loss_weight_box: float = 20.0
     loss_weight_anchor: float = 10.0

@@ -113,77 +113,98 @@ def leaf_logit(params: dict, latent: jax.Array) -> jax.Array:
     return dense(params["leaf"][1], hidden)[..., 0]
 
 
-@jax.custom_vjp
-def typed_message_sum(base: jax.Array, type_logits: jax.Array, w_type: jax.Array,
-                      mask: jax.Array) -> jax.Array:
-    """``out_i = sum_{j,t} mask_ijt relu(base_ij + logit_ijt w_type[t])``: the decoder's
-    messages, whose type feature is a one-hot scaled by that type's logit.
+class MessageEdges(NamedTuple):
+    """The predicted edges message passing runs over, as a flat list (jraph style).
 
-    base (..., C, C, H), type_logits and mask (..., C, C, T), w_type (T, H) -> (..., C, H).
-    One type at a time, with a hand-written backward pass whose reductions are matrix
-    products: this never forms the (..., C, C, T, H) messages (XLA:CPU is slow on the
-    reductions autodiff would make of them).
+    Over the ``B * G`` graphs of a call (``G`` per shape), each of ``C`` slots, each of the
+    ``E`` entries is a directed typed edge ``src -> dst`` between flat slot indices
+    ``(b * G + g) * C + i``; padding entries have ``valid == False`` and point at slot 0.
     """
-    out = jnp.zeros(base.shape[:-2] + base.shape[-1:], base.dtype)
-    for t in range(w_type.shape[0]):
-        msg = jax.nn.relu(base + type_logits[..., t:t + 1] * w_type[t])
-        out = out + jnp.einsum("...ij,...ijh->...ih", mask[..., t], msg)
-    return out
+
+    src: jax.Array  # (E,) int32 flat slot that receives the message (StructureNet's "from")
+    dst: jax.Array  # (E,) int32 flat slot at the edge's other end
+    pair: jax.Array  # (E,) int32 flat (g, i, j) pair index
+    edge_type: jax.Array  # (E,) int32
+    logit: jax.Array  # (E,) the edge's type logit (its message feature), 0 on padding
+    valid: jax.Array  # (E,) bool
 
 
-def _typed_message_fwd(base, type_logits, w_type, mask):
-    return typed_message_sum(base, type_logits, w_type, mask), (base, type_logits, w_type, mask)
+def select_message_edges(edge_logits: jax.Array, present: jax.Array, per_shape: int) -> MessageEdges:
+    """The predicted edges (logit > 0 between present slots) of each shape's graphs, at most
+    ``per_shape`` of them a shape: where more are predicted, the most confident are kept (so
+    a shape's decoding never depends on the other shapes of its batch).
+
+    edge_logits (B, G, C, C, T), present (B, G, C) bool.
+    """
+    b, g, c, _, t = edge_logits.shape
+    mask = (edge_logits > 0) & present[..., :, None, None] & present[..., None, :, None]
+    score = jnp.where(mask, jax.lax.stop_gradient(edge_logits), -jnp.inf).reshape(b, -1)
+    top, index = jax.lax.top_k(score, min(per_shape, score.shape[1]))  # (B, K) each
+    valid = (top > -jnp.inf).reshape(-1)
+    index = jnp.where(valid, (index + jnp.arange(b)[:, None] * score.shape[1]).reshape(-1), 0)
+    flat_logits = edge_logits.reshape(-1)
+    graph, within = index // (c * c * t), index % (c * c * t)
+    i, j = within // (c * t), (within // t) % c
+    return MessageEdges(src=(graph * c + i).astype(jnp.int32), dst=(graph * c + j).astype(jnp.int32),
+                        pair=(index // t).astype(jnp.int32), edge_type=(index % t).astype(jnp.int32),
+                        logit=jnp.where(valid, flat_logits[index], 0.0), valid=valid)
 
 
-def _typed_message_bwd(residuals, g):
-    base, type_logits, w_type, mask = residuals
-    h = base.shape[-1]
-    g_base = jnp.zeros_like(base)
-    g_logits, g_w_type = [], []
-    for t in range(w_type.shape[0]):
-        logit = type_logits[..., t:t + 1]
-        active = (base + logit * w_type[t] > 0) & (mask[..., t:t + 1] > 0)
-        g_msg = jnp.where(active, g[..., :, None, :], 0.0)  # (..., C, C, H)
-        g_base = g_base + g_msg
-        g_logits.append(g_msg @ w_type[t])
-        g_w_type.append(type_logits[..., t].reshape(-1) @ g_msg.reshape(-1, h))
-    return g_base, jnp.stack(g_logits, -1), jnp.stack(g_w_type), jnp.zeros_like(mask)
+def pass_messages(layer: dict, feats: jax.Array, pair_latent: jax.Array, edges: MessageEdges) -> jax.Array:
+    """One decoder GNN iteration over flat slots: feats (G * C, H) -> (G * C, H).
+
+    A message is ``relu(W [f_src, f_dst, pair latent, type one-hot * logit])``; a slot gets
+    the mean of the messages of its edges (StructureNet's ``avg``), zero where it has none.
+    pair_latent is (G * C * C, H).
+    """
+    h = feats.shape[-1]
+    n_types = layer["w"].shape[0] - 3 * h
+    w_from, w_to, w_pair, w_type = split_rows(layer, [h, h, h, n_types])
+    type_feature = jax.nn.one_hot(edges.edge_type, n_types, dtype=feats.dtype) * edges.logit[:, None]
+    msg = jax.nn.relu((feats @ w_from)[edges.src] + (feats @ w_to)[edges.dst]
+                      + pair_latent[edges.pair] @ w_pair + type_feature @ w_type + layer["b"])
+    weight = edges.valid.astype(feats.dtype)
+    summed = jax.ops.segment_sum(msg * weight[:, None], edges.src, num_segments=feats.shape[0])
+    degree = jax.ops.segment_sum(weight, edges.src, num_segments=feats.shape[0])
+    return summed / jnp.maximum(degree, 1.0)[:, None]
 
 
-typed_message_sum.defvjp(_typed_message_fwd, _typed_message_bwd)
-
-
-def decode_children(params: dict, latent: jax.Array, config: ModelConfig) -> ChildSlots:
-    """GNNChildDecoder on parent latents (..., F).
+def decode_children(params: dict, latent: jax.Array, graph_valid: jax.Array,
+                    config: ModelConfig) -> ChildSlots:
+    """GNNChildDecoder on parent latents (B, G, F) of B shapes; graph_valid (B, G) bool marks
+    real parents.
 
     Message passing runs over the predicted edges (logit > 0) between predicted children
-    (logit > 0); an edge's feature is its pair latent plus its type's logit.
+    (logit > 0) of the valid graphs, at most ``config.message_edges_per_graph * G`` of them
+    a shape (the most confident: ``select_message_edges``); an edge's feature is its pair
+    latent plus its type's logit. A graph with no such edge keeps its slot features through
+    the iterations (StructureNet skips message passing there).
     """
     p = params["child"]
     c, h = config.max_children, config.hidden_size
-    feats = jax.nn.relu(dense(p["parent"], latent)).reshape(latent.shape[:-1] + (c, h))
+    lead = latent.shape[:-1]
+    latent = latent.reshape(-1, latent.shape[-1])  # (B * G, F)
+    n_graphs = latent.shape[0]
+    feats = jax.nn.relu(dense(p["parent"], latent)).reshape(n_graphs, c, h)
     exists_logits = dense(p["exists"], feats)[..., 0]
     w_i, w_j = split_rows(p["edge_latent"], [h, h])
-    pair_latent = jax.nn.relu((feats @ w_i)[..., :, None, :] + (feats @ w_j)[..., None, :, :]
-                              + p["edge_latent"]["b"])  # (..., C, C, H)
-    edge_logits = dense(p["edge_exists"], pair_latent)  # (..., C, C, T)
-    present = exists_logits > 0
-    edge_mask = ((edge_logits > 0) & present[..., :, None, None] & present[..., None, :, None])
-    edge_mask = edge_mask.astype(feats.dtype)
-    has_edges = jnp.any(edge_mask > 0, axis=(-3, -2, -1))[..., None, None]
-    out_degree = jnp.sum(edge_mask, axis=(-2, -1))[..., None]
-    per_iteration = [feats]
+    pair_latent = jax.nn.relu((feats @ w_i)[:, :, None, :] + (feats @ w_j)[:, None, :, :]
+                              + p["edge_latent"]["b"])  # (G, C, C, H)
+    edge_logits = dense(p["edge_exists"], pair_latent)  # (G, C, C, T)
+    present = (exists_logits > 0) & jnp.reshape(graph_valid, (n_graphs, 1))
+    edges = select_message_edges(edge_logits.reshape(lead + edge_logits.shape[1:]), present.reshape(lead + (c,)),
+                                 config.message_edges_per_graph * lead[1])
+    graph_has_edges = jax.ops.segment_max(edges.valid, edges.src // c, num_segments=n_graphs)
+    passes = jnp.repeat(graph_has_edges, c)[:, None]
+    flat_feats, flat_pairs = feats.reshape(-1, h), pair_latent.reshape(-1, h)
+    per_iteration = [flat_feats]
     for layer in p["message"]:
-        w_from, w_to, w_pair, w_type = split_rows(layer, [h, h, h, edge_logits.shape[-1]])
-        base = ((feats @ w_from)[..., :, None, :] + (feats @ w_to)[..., None, :, :]
-                + pair_latent @ w_pair + layer["b"])  # (..., C, C, H)
-        summed = typed_message_sum(base, edge_logits, w_type, edge_mask)
-        feats = jnp.where(has_edges, summed / jnp.maximum(out_degree, 1.0), feats)
-        per_iteration.append(feats)
-    feats = jax.nn.relu(dense(p["child"], jnp.concatenate(per_iteration, -1)))
+        flat_feats = jnp.where(passes, pass_messages(layer, flat_feats, flat_pairs, edges), flat_feats)
+        per_iteration.append(flat_feats)
+    feats = jax.nn.relu(dense(p["child"], jnp.concatenate(per_iteration, -1))).reshape(lead + (c, h))
     return ChildSlots(features=jax.nn.relu(dense(p["child2"], feats)),
-                      sem_logits=dense(p["sem"], feats), exists_logits=exists_logits,
-                      edge_logits=edge_logits)
+                      sem_logits=dense(p["sem"], feats), exists_logits=exists_logits.reshape(lead + (c,)),
+                      edge_logits=edge_logits.reshape(lead + edge_logits.shape[1:]))
 
 
 def match_children(gt_boxes: jax.Array, gt_exists: jax.Array, slot_boxes: jax.Array) -> jax.Array:
@@ -213,7 +234,8 @@ def teacher_forced(params: dict, z: jax.Array, batch: TreeBatch, config: ModelCo
 
     def level_step(latent, level_inputs):
         parents, children = level_inputs
-        slots = decode_children(params, structure.gather_nodes(latent, parents), config)
+        valid = (parents >= 0) & jnp.asarray(batch.shape_valid)[:, None]
+        slots = decode_children(params, structure.gather_nodes(latent, parents), valid, config)
         slot_box = decode_box(params, slots.features)
         gt_to_slot = match_children(structure.gather_nodes(gt_box, children), children >= 0, slot_box)
         child_latent = jnp.take_along_axis(slots.features, gt_to_slot[..., None], axis=-2)
@@ -280,7 +302,7 @@ def free_decode(params: dict, z: jax.Array, config: ModelConfig, tables: Semanti
         order = jnp.argsort(jnp.where(expandable, index, n + 1 + index), axis=1)[:, :width]
         chosen = jnp.take_along_axis(expandable, order, axis=1)
         graph_node = jnp.where(chosen, order, -1).astype(jnp.int32)  # (B, Wd)
-        slots = decode_children(params, structure.gather_nodes(latent, graph_node), config)
+        slots = decode_children(params, structure.gather_nodes(latent, graph_node), chosen, config)
         present = chosen[..., None] & (slots.exists_logits > _logit(config.exists_threshold))
         rank = jnp.cumsum(present.reshape(b, -1), axis=1).reshape(present.shape) - 1
         new_index = count[:, None, None] + rank

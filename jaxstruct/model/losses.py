@@ -117,20 +117,17 @@ def _nearest_in_boxes(points: jax.Array, boxes: jax.Array, box_mask: jax.Array) 
     return nearest_sample_squared(points[..., None, :], chosen)[..., 0]
 
 
-def subtree_losses(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> dict[str, jax.Array]:
-    """StructureNet's structure-consistency terms between sibling subtrees.
-
-    Sym (both siblings inner): all proper descendants of a, mapped by the siblings'
-    symmetry, against those of b: mean two-way chamfer of the pooled samples times
-    (s_a + s_b) / 2. Adj (a sibling inner): twice the closest pair of leaf-box samples.
+def subtree_symmetry(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> jax.Array:
+    """StructureNet's subtree symmetry term, per shape (B,): between two symmetric inner
+    siblings, all proper descendants of a, mapped by the siblings' symmetry, against those of
+    b: the mean two-way chamfer of the pooled samples times (s_a + s_b) / 2.
     """
     boxes = structure.with_dump_row(tf.node_box)
     boxes_a = structure.gather_nodes(boxes, batch.sub_nodes_a)  # (B, S, K, 12)
     boxes_b = structure.gather_nodes(boxes, batch.sub_nodes_b)
     mask_a, mask_b = jnp.asarray(batch.sub_nodes_a >= 0), jnp.asarray(batch.sub_nodes_b >= 0)
     term_map = jnp.take_along_axis(maps, jnp.maximum(batch.sub_edge, 0)[..., None, None], axis=1)
-    is_sym = jnp.asarray(batch.sub_is_sym)
-    boxes_a = jnp.where(is_sym[..., None, None], map_box(term_map[:, :, None], boxes_a), boxes_a)
+    boxes_a = map_box(term_map[:, :, None], boxes_a)
 
     b, s, k = mask_a.shape
     pts_a = box_points(boxes_a).reshape(b, s, -1, 3)  # (B, S, K * P, 3)
@@ -143,10 +140,22 @@ def subtree_losses(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> dict
     mean_a = sum_last(jnp.where(pt_mask_a, to_b, 0.0)) / jnp.maximum(jnp.sum(pt_mask_a, -1), 1)
     mean_b = sum_last(jnp.where(pt_mask_b, to_a, 0.0)) / jnp.maximum(jnp.sum(pt_mask_b, -1), 1)
     sym = (mean_a + mean_b) * jnp.asarray(batch.sub_weight, jnp.float32)
-    adj = 2 * jnp.min(jnp.where(pt_mask_a, to_b, _FAR), axis=-1)
-    exists = jnp.asarray(batch.sub_exists)
-    return {"sym": _sum_shape(jnp.where(exists & is_sym, sym, 0.0)),
-            "adj": _sum_shape(jnp.where(exists & ~is_sym, adj, 0.0))}
+    return _sum_shape(jnp.where(jnp.asarray(batch.sub_exists), sym, 0.0))
+
+
+def subtree_adjacency(tf: TeacherForced, batch: TreeBatch) -> jax.Array:
+    """StructureNet's subtree adjacency term, per shape (B,): between two adjacent siblings
+    one of which is inner, twice the closest pair of samples of their subtrees' leaves (a
+    minimum over the term's leaf pairs).
+    """
+    boxes = structure.with_dump_row(tf.node_box)
+    box_a = structure.gather_nodes(boxes, batch.adj_pair_a)  # (B, P, 12)
+    box_b = structure.gather_nodes(boxes, batch.adj_pair_b)
+    closest = jnp.min(nearest_sample_squared(box_points(box_a), box_b), axis=-1)  # (B, P)
+    exists = jnp.asarray(batch.adj_exists)
+    in_term = jnp.asarray(batch.adj_pair_term)[..., None] == jnp.arange(exists.shape[1])  # (B, P, A)
+    per_term = jnp.min(jnp.where(in_term, closest[..., None], _FAR), axis=1)  # (B, A)
+    return _sum_shape(2 * jnp.where(exists, per_term, 0.0))
 
 
 def kl_divergence(mu: jax.Array, logvar: jax.Array) -> jax.Array:
@@ -164,8 +173,7 @@ def reconstruction_losses(tf: TeacherForced, batch: TreeBatch, config: ModelConf
     out.update(graph)
     box_a, box_b, maps = edge_maps(tf, batch)
     sibling = sibling_losses(batch, box_a, box_b, maps)
-    subtree = subtree_losses(tf, batch, maps)
-    out["sym"] = sibling["sym"] + subtree["sym"]
-    out["adj"] = sibling["adj"] + subtree["adj"]
+    out["sym"] = sibling["sym"] + subtree_symmetry(tf, batch, maps)
+    out["adj"] = sibling["adj"] + subtree_adjacency(tf, batch)
     return out
 
