@@ -1,5 +1,5 @@
-# A quick end-to-end check: a few hundred small synthetic chairs and a small model; about a
-# minute on 2 CPU cores, compilation included.
+# A quick end-to-end check: a few hundred small synthetic chairs and a small model; about
+# one and a half minutes on 2 CPU cores (450 steps), compilation included.
 data:
   source: synthetic
   n: 300                     # 240 train / 30 val / 30 test
@@ -14,7 +14,7 @@ model:
   decode_level_width: 8
 
 train:
-  epochs: 4
+  epochs: 30                 # 450 steps
   batch_size: 16
   checkpoint_every: 25
   log_every: 5

@@ -561,18 +561,35 @@ def test_cli_eval_gen_reports_a_broken_sample(tmp_path, capsys):
 # ----------------------------------------------------------------------------- slow end-to-end
 
 @pytest.mark.slow
-def test_smoke_config_trains_end_to_end(tmp_path, capsys):
-    run_dir = tmp_path / "smoke"
-    assert _cli(["train", "--config", os.path.join(CONFIGS, "smoke.yaml"), "--out", str(run_dir), "--no-progress"]) == 0
-    out = capsys.readouterr().out
-    assert "checkpoint" in out
-    rows = _csv_rows(str(run_dir))
+def test_demo_trains_the_smoke_config_then_samples_and_scores(tmp_path, capsys):
+    """``jaxstruct demo`` (what ``make demo`` runs): the smoke config trains end to end, the
+    samples are valid hierarchies, and each is scored by the physics core and rendered."""
+    from jaxstruct.io import load_shape
+
+    out = tmp_path / "out"
+    assert _cli(["demo", "--out", str(out), "--samples", "4", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "checkpoint" in printed and "mean MOI" in printed
+    rows = _csv_rows(str(out / "run"))
     train_totals = [float(r["total"]) for r in rows if r["split"] == "train"]
-    assert train_totals[-1] < train_totals[0]
-    with open(run_dir / "summary.json") as f:
+    assert train_totals[-1] < 0.5 * train_totals[0]
+    with open(out / "run" / "summary.json") as f:
+        run_summary = json.load(f)
+    assert run_summary["epochs_completed"] == load_config(os.path.join(CONFIGS, "smoke.yaml")).train.epochs
+    assert run_summary["skipped_updates"] == 0
+    with open(out / "summary.json") as f:
         summary = json.load(f)
-    assert summary["epochs_completed"] == load_config(os.path.join(CONFIGS, "smoke.yaml")).train.epochs
-    assert summary["skipped_updates"] == 0
+    shapes = summary["shapes"]
+    assert [r["name"] for r in shapes] == [f"sample_{i:02d}" for i in range(4)] + ["partnet_example"]
+    for row in shapes:
+        assert os.path.getsize(row["render"]) > 1000
+        assert row["moi"] >= 0 and np.isfinite(row["grad_norm"])
+        assert 0 <= row["hovering_parts"] <= row["parts"]
+    real = shapes[-1]
+    assert real["moi"] < 1e-9 and real["hovering_parts"] == 0 and real["status"] == "successful"  # it stands
+    for i in range(4):
+        load_shape(str(out / "samples" / f"sample_{i:02d}.json"))  # valid hierarchies (validated on load)
+    assert summary["samples"]["n"] == 4
 
 
 @pytest.mark.slow
