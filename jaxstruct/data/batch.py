@@ -7,7 +7,9 @@ Layout of one shape (all arrays get a leading batch axis ``B``):
   an ``(L, W)`` table (``L = max_depth - 1`` levels that can hold inner nodes, ``W =
   level_width`` graphs a level; level 0 holds only the root at ``w = 0``). A graph's flat
   index is ``level * W + w``. The model runs one vectorised step per level;
-* the edge list of each graph, concatenated in file order and padded to ``E = max_edges``;
+* the edge list of each graph, concatenated in file order and padded to ``E = max_edges``,
+  with the positions of its symmetry edges and of its adjacency edges in that list (padded
+  to ``max_sym_edges`` and ``max_adj_edges``) for the losses that treat them apart;
 * subtree terms: StructureNet's structure-consistency losses between the subtrees of two
   related siblings. Symmetry terms (symmetric inner siblings) are padded to ``S =
   max_subtree_terms`` terms of at most ``K = max_subtree_boxes`` boxes a side; adjacency
@@ -42,6 +44,8 @@ class TreeSpec(NamedTuple):
     max_nodes: int = 32
     level_width: int = 8  # inner nodes per depth level
     max_edges: int = 96
+    max_sym_edges: int = 64
+    max_adj_edges: int = 64
     max_subtree_terms: int = 16  # subtree symmetry terms
     max_subtree_boxes: int = 8
     max_adj_terms: int = 16  # subtree adjacency terms
@@ -79,6 +83,8 @@ class TreeBatch(NamedTuple):
     edge_params: np.ndarray  # (B, E, 7) float64, zero padded
     edge_n_params: np.ndarray  # (B, E) int32
     edge_dist: np.ndarray  # (B, E) float64, NaN where the file has no dist
+    sym_edges: np.ndarray  # (B, Es) int32 positions of the ROT/TRANS/REF_SYM edges in the edge list
+    adj_edges: np.ndarray  # (B, Ea) int32 positions of the ADJ edges
     sub_exists: np.ndarray  # (B, S) bool: subtree symmetry terms
     sub_edge: np.ndarray  # (B, S) int32 the sibling edge the term belongs to
     sub_weight: np.ndarray  # (B, S) float64: (s1 + s2) / 2, the two subtrees' sizes
@@ -180,12 +186,15 @@ def fit_spec(nodes: Sequence[Node], spec: TreeSpec = TreeSpec()) -> TreeSpec:
     """
     stats = [_analyse(n) for n in nodes]
     n_edges = [sum(len(f.node.edges) for f in s.flat) for s in stats]
+    n_adj = [sum(e.type == "ADJ" for f in s.flat for e in f.node.edges) for s in stats]
     sides = [len(side) for s in stats for t in s.sym_terms for side in t[2:]]
     return spec._replace(
         max_depth=max(s.max_depth for s in stats),
         max_nodes=max(len(s.flat) for s in stats),
         level_width=max(1, max(s.level_width for s in stats)),
         max_edges=max(1, max(n_edges)),
+        max_sym_edges=max(1, max(e - a for e, a in zip(n_edges, n_adj))),
+        max_adj_edges=max(1, max(n_adj)),
         max_subtree_terms=max(1, max(len(s.sym_terms) for s in stats)),
         max_subtree_boxes=max([1] + sides),
         max_adj_terms=max(1, max(len(s.adj_terms) for s in stats)),
@@ -226,6 +235,12 @@ def _check(structure: _Structure, spec: TreeSpec, sem: Semantics) -> list[int]:
     n_edges = sum(len(f.node.edges) for f in flat)
     if n_edges > spec.max_edges:
         raise ValueError(f"{flat[0].path}: {n_edges} edges, more than TreeSpec.max_edges={spec.max_edges}")
+    n_adj = sum(e.type == "ADJ" for f in flat for e in f.node.edges)
+    for count, name, limit in ((n_adj, "adjacency", spec.max_adj_edges),
+                               (n_edges - n_adj, "symmetry", spec.max_sym_edges)):
+        if count > limit:
+            field = "max_adj_edges" if name == "adjacency" else "max_sym_edges"
+            raise ValueError(f"{flat[0].path}: {count} {name} edges, more than TreeSpec.{field}={limit}")
     if len(structure.sym_terms) > spec.max_subtree_terms:
         raise ValueError(f"{flat[0].path}: {len(structure.sym_terms)} subtree symmetry terms, more "
                          f"than TreeSpec.max_subtree_terms={spec.max_subtree_terms}")
@@ -268,6 +283,7 @@ def _empty_batch(batch_size: int, spec: TreeSpec) -> TreeBatch:
         edge_node_a=full((b, e), -1, np.int32), edge_node_b=full((b, e), -1, np.int32),
         edge_type=full((b, e), 0, np.int32), edge_params=full((b, e, MAX_EDGE_PARAMS), 0.0, np.float64),
         edge_n_params=full((b, e), 0, np.int32), edge_dist=full((b, e), np.nan, np.float64),
+        sym_edges=full((b, spec.max_sym_edges), -1, np.int32), adj_edges=full((b, spec.max_adj_edges), -1, np.int32),
         sub_exists=full((b, s), False, bool), sub_edge=full((b, s), -1, np.int32),
         sub_weight=full((b, s), 0.0, np.float64),
         sub_nodes_a=full((b, s, k), -1, np.int32), sub_nodes_b=full((b, s, k), -1, np.int32),
@@ -305,6 +321,9 @@ def _fill_shape(out: TreeBatch, b: int, structure: _Structure, sem_ids: list[int
             if edge.dist is not None:
                 out.edge_dist[b, edge_no] = edge.dist
             edge_no += 1
+    is_adj = out.edge_type[b, :edge_no] == ADJ
+    for positions, target in ((np.flatnonzero(~is_adj), out.sym_edges), (np.flatnonzero(is_adj), out.adj_edges)):
+        target[b, :len(positions)] = positions
     # Edges were numbered in breadth-first node order above and in _analyse alike.
     for t, (edge, weight, side_a, side_b) in enumerate(structure.sym_terms):
         out.sub_exists[b, t] = True

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jaxstruct.data.batch import ADJ, TreeBatch
+from jaxstruct.data.batch import TreeBatch
 from jaxstruct.model import structure
 from jaxstruct.model.boxes import (anchor_distance, box_distance, box_points, map_box, mapped_chamfer,
                                    nearest_sample_distance, nearest_sample_squared, sum_last,
@@ -85,18 +85,26 @@ def edge_maps(tf: TeacherForced, batch: TreeBatch) -> tuple[jax.Array, jax.Array
     return box_a, box_b, symmetry_map(box_a, box_b, jnp.asarray(batch.edge_type))
 
 
+def _edge_subset(index: jax.Array, *per_edge: jax.Array) -> list[jax.Array]:
+    """Rows ``index`` (B, K) (-1: any row, to be masked) of per-edge arrays (B, E, ...)."""
+    safe = jnp.maximum(index, 0)
+    return [jnp.take_along_axis(x, safe.reshape(safe.shape + (1,) * (x.ndim - 2)), axis=1) for x in per_edge]
+
+
 def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: jax.Array) -> dict[str, jax.Array]:
     """Sym / adj losses between the predicted boxes of every listed edge's two children.
 
     Sym: area-weighted two-way chamfer after mapping a by the symmetry (not halved).
     Adj: StructureNet's ``dist1.min() + dist2.min()`` = twice the closest sample pair.
+    Each is evaluated on its own edges only (``batch.sym_edges`` / ``batch.adj_edges``).
     """
-    to_b, to_a = mapped_chamfer(maps, box_a, box_b)
-    sym = surface_mean(to_b, box_a[..., 3:6]) + surface_mean(to_a, box_b[..., 3:6])
-    adj = 2 * jnp.min(nearest_sample_squared(box_points(box_a), box_b), axis=-1)
-    exists, edge_type = jnp.asarray(batch.edge_exists), jnp.asarray(batch.edge_type)
-    return {"sym": _sum_shape(jnp.where(exists & (edge_type != ADJ), sym, 0.0)),
-            "adj": _sum_shape(jnp.where(exists & (edge_type == ADJ), adj, 0.0))}
+    sym_a, sym_b, sym_map = _edge_subset(batch.sym_edges, box_a, box_b, maps)
+    to_b, to_a = mapped_chamfer(sym_map, sym_a, sym_b)
+    sym = surface_mean(to_b, sym_a[..., 3:6]) + surface_mean(to_a, sym_b[..., 3:6])
+    adj_a, adj_b = _edge_subset(batch.adj_edges, box_a, box_b)
+    adj = 2 * jnp.min(nearest_sample_squared(box_points(adj_a), adj_b), axis=-1)
+    return {"sym": _sum_shape(jnp.where(jnp.asarray(batch.sym_edges >= 0), sym, 0.0)),
+            "adj": _sum_shape(jnp.where(jnp.asarray(batch.adj_edges >= 0), adj, 0.0))}
 
 
 def _nearest_in_boxes(points: jax.Array, boxes: jax.Array, box_mask: jax.Array) -> jax.Array:
