@@ -1,6 +1,7 @@
 """Physics core: analytic cases, invariances, gradients against finite differences."""
 
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -12,7 +13,7 @@ from jaxstruct.io import load_shape
 from jaxstruct.physics.moi import PhysicsConfig, dual_problem, physics_loss, shape_physics
 from jaxstruct.physics.pipeline import bucket_for, score_shapes, stack_padded
 from jaxstruct.physics.solver import (Relaxation, dual_gradient, dual_hessian, dual_objective,
-                                      primal_from_dual, solve_dual)
+                                      primal_from_dual, solve_dual, status_message)
 from jaxstruct.physics.system import force_system, pad_boxes, pad_structure
 from jaxstruct.shape import leaf_boxes
 from shapes import block_on_ground, floating_block, overhang, plank_against_wall, slab_on_legs
@@ -241,6 +242,22 @@ def test_relaxed_moi_is_within_one_percent_of_the_exact_qp(chair_boxes):
         else:
             assert score.moi == pytest.approx(exact.moi, rel=1e-2)
             assert score.moi <= exact.moi * (1 + 1e-9)  # the relaxation can only need less tension
+
+
+@pytest.mark.parametrize("name", ["sampled_chair_slow_solve", "sampled_box_slow_solve"])
+def test_infeasible_samples_converge_to_the_exact_qp(name):
+    """Two shapes sampled from an early VAE (tilted parts, MOI 0.02 / 0.84): their gradient's
+    rounding floor is above grad_tol, so only the relative Newton-decrement test ends the
+    solve; it used to run to max_steps."""
+    from jaxstruct.physics.pipeline import host_force_system
+    from jaxstruct.physics.reference import exact_moi
+
+    boxes = leaf_boxes(load_shape(os.path.join(os.path.dirname(__file__), "data", f"{name}.json")))
+    (score,) = score_shapes([boxes])
+    assert status_message(score.status) == "successful" and score.num_steps < CONFIG.relax.max_steps
+    exact = exact_moi(host_force_system(boxes, score.interfaces), alpha=CONFIG.relax.alpha)
+    assert exact.success and exact.moi > 1e-3
+    assert score.moi == pytest.approx(exact.moi, rel=1e-2)
 
 
 def test_hessian_adjoint_matches_optimistix_implicit_adjoint(chair_boxes):

@@ -44,7 +44,7 @@ class Relaxation(NamedTuple):
     penalty: float = 1e6  # rho, on the normalised equilibrium residual
     regularization: float = 1e-6  # eps, on the friction-ray coefficients
     grad_tol: float = 1e-9  # stop when |grad phi|_inf (a force / total weight) is below this
-    stall_decrement: float = 1e-24  # or when the Newton decrement is at rounding level
+    stall_decrement: float = 1e-15  # or when the Newton decrement is below this times |phi|
     max_steps: int = 100
     bisections: int = 24  # exact line search
 
@@ -180,7 +180,7 @@ def newton_direction(lam: jnp.ndarray, grad: jnp.ndarray, problem: DualProblem, 
 class _NewtonState(eqx.Module):
     mu: jnp.ndarray  # smoothing of the current step; 0 once on the exact problem
     grad_norm: jnp.ndarray  # of the exact gradient
-    decrement: jnp.ndarray
+    decrement: jnp.ndarray  # of an exact step taken at rounding level (so the solve ends), else inf
     step_length: jnp.ndarray
 
 
@@ -227,14 +227,17 @@ class SemismoothNewton(optx.AbstractRootFinder):
     the central path of the complementarity (relu smoothed by ``mu``, divided by ``mu_factor``
     whenever the smoothed gradient is below ``mu``); below ``mu_min`` the steps are exact
     semismooth Newton steps, which end in a step or two once the active set is right.
-    Stops when mu = 0 and |grad phi|_inf < atol, or when the Newton decrement is at rounding level.
+    Stops when mu = 0 and |grad phi|_inf < atol, or when the Newton decrement is at the rounding
+    level of phi (``stall_decrement * |phi|``). On infeasible shapes (large multipliers) the
+    gradient's rounding floor lies above any fixed ``atol``; the relative decrement test is
+    what ends both each smoothing level and the solve there.
     """
 
     rtol: float
     atol: float
     norm: Callable = optx.max_norm
     bisections: int = 24
-    stall_decrement: float = 1e-24
+    stall_decrement: float = 1e-15
     mu_start: float = 1e-3
     mu_factor: float = 100.0
     mu_min: float = 1e-12
@@ -249,21 +252,22 @@ class SemismoothNewton(optx.AbstractRootFinder):
         mu = state.mu
         grad = dual_gradient(y, problem, mu)
         direction = newton_direction(y, grad, problem, mu)
+        decrement = -jnp.sum(grad * direction)
+        at_rounding = decrement <= self.stall_decrement * jnp.abs(dual_objective(y, problem))
         t = exact_line_search(y, direction, problem, self.bisections, mu)
         new_y = y + t * direction
-        # the gradient's rounding floor is about 1e-10 here (eps times the 1 / eps curvature)
-        close = self.norm(dual_gradient(new_y, problem, mu)) < jnp.maximum(mu, self.atol)
+        close = (self.norm(dual_gradient(new_y, problem, mu)) < jnp.maximum(mu, self.atol)) | at_rounding
         next_mu = jnp.where(close, mu / self.mu_factor, mu)
         next_mu = jnp.where(next_mu < self.mu_min, 0.0, next_mu)
         new_state = _NewtonState(mu=next_mu, grad_norm=self.norm(dual_gradient(new_y, problem)),
-                                 decrement=jnp.where(mu > 0, jnp.inf, -jnp.sum(grad * direction)),
+                                 decrement=jnp.where((mu > 0) | ~at_rounding, jnp.inf, decrement),
                                  step_length=t)
         return new_y, new_state, None
 
     def terminate(self, fn, y, args, options, state, tags):
         converged = state.grad_norm < self.atol
         # Newton decrement at rounding level: no further progress is possible in this precision.
-        stalled = state.decrement < self.stall_decrement
+        stalled = jnp.isfinite(state.decrement)
         return (state.mu == 0) & (converged | stalled), optx.RESULTS.successful
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
