@@ -66,9 +66,9 @@ def _summary_row(name: str, shape, score, png: str) -> dict:
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = [f"{'shape':<18} {'nodes':>5} {'parts':>5} {'MOI':>11} {'hover':>8} {'hovering':>8} {'|dMOI|':>10}"]
+    lines = [f"{'shape':<18} {'nodes':>5} {'parts':>5} {'MOI':>11} {'hover':>8} {'hovering':>8} {'|d(MOI+HP)|':>12}"]
     lines += [f"{r['name']:<18} {r['nodes']:>5} {r['parts']:>5} {r['moi']:>11.4g} {r['hover_penalty']:>8.3g} "
-              f"{r['hovering_parts']:>8} {r['grad_norm']:>10.3g}" for r in rows]
+              f"{r['hovering_parts']:>8} {r['grad_norm']:>12.3g}" for r in rows]
     return "\n".join(lines)
 
 
