@@ -136,7 +136,7 @@ def select_message_edges(edge_logits: jax.Array, present: jax.Array, per_shape: 
 
     edge_logits (B, G, C, C, T), present (B, G, C) bool.
     """
-    b, g, c, _, t = edge_logits.shape
+    b, c, t = edge_logits.shape[0], edge_logits.shape[2], edge_logits.shape[4]
     mask = (edge_logits > 0) & present[..., :, None, None] & present[..., None, :, None]
     score = jnp.where(mask, jax.lax.stop_gradient(edge_logits), -jnp.inf).reshape(b, -1)
     top, index = jax.lax.top_k(score, min(per_shape, score.shape[1]))  # (B, K) each
