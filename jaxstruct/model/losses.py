@@ -85,12 +85,6 @@ def edge_maps(tf: TeacherForced, batch: TreeBatch) -> tuple[jax.Array, jax.Array
     return box_a, box_b, symmetry_map(box_a, box_b, jnp.asarray(batch.edge_type))
 
 
-def _edge_subset(index: jax.Array, *per_edge: jax.Array) -> list[jax.Array]:
-    """Rows ``index`` (B, K) (-1: any row, to be masked) of per-edge arrays (B, E, ...)."""
-    safe = jnp.maximum(index, 0)
-    return [jnp.take_along_axis(x, safe.reshape(safe.shape + (1,) * (x.ndim - 2)), axis=1) for x in per_edge]
-
-
 def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: jax.Array) -> dict[str, jax.Array]:
     """Sym / adj losses between the predicted boxes of every listed edge's two children.
 
@@ -98,10 +92,13 @@ def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: j
     Adj: StructureNet's ``dist1.min() + dist2.min()`` = twice the closest sample pair.
     Each is evaluated on its own edges only (``batch.sym_edges`` / ``batch.adj_edges``).
     """
-    sym_a, sym_b, sym_map = _edge_subset(batch.sym_edges, box_a, box_b, maps)
+    def edge_subset(index, *per_edge):  # rows of (B, E, ...) arrays; -1 reads zeros
+        return [structure.gather_nodes(structure.with_dump_row(x), index) for x in per_edge]
+
+    sym_a, sym_b, sym_map = edge_subset(batch.sym_edges, box_a, box_b, maps)
     to_b, to_a = mapped_chamfer(sym_map, sym_a, sym_b)
     sym = surface_mean(to_b, sym_a[..., 3:6]) + surface_mean(to_a, sym_b[..., 3:6])
-    adj_a, adj_b = _edge_subset(batch.adj_edges, box_a, box_b)
+    adj_a, adj_b = edge_subset(batch.adj_edges, box_a, box_b)
     adj = 2 * jnp.min(nearest_sample_squared(box_points(adj_a), adj_b), axis=-1)
     return {"sym": _sum_shape(jnp.where(jnp.asarray(batch.sym_edges >= 0), sym, 0.0)),
             "adj": _sum_shape(jnp.where(jnp.asarray(batch.adj_edges >= 0), adj, 0.0))}
