@@ -29,27 +29,16 @@ def register(sub) -> None:
 
 
 def _train(args) -> dict:
-    from jaxstruct.cli import UsageError
-    from jaxstruct.train.config import ConfigError, load_config, resolve_config_path
-    from jaxstruct.train.loop import TrainError, train
+    from jaxstruct.cli.train import load_run_config, run_training
+    from jaxstruct.train.config import resolve_config_path
 
-    overrides = list(args.overrides) + (["train.progress=false"] if args.no_progress else [])
-    for text in overrides:
-        if "=" not in text:
-            raise UsageError(f"'{text}' is not an override (expected section.key=value)")
-    try:
-        config = load_config(resolve_config_path(DEMO_CONFIG), overrides)
-    except ConfigError as e:
-        raise UsageError(str(e)) from None
+    config = load_run_config(resolve_config_path(DEMO_CONFIG), args.overrides, args.no_progress)
     run_dir = os.path.join(args.out, "run")
     if os.path.isdir(run_dir):  # a demo starts afresh: the run directory is ours
         import shutil
 
         shutil.rmtree(run_dir)
-    try:
-        return train(config, run_dir)
-    except TrainError as e:
-        raise UsageError(str(e)) from None
+    return run_training(config, run_dir)
 
 
 def _summary_row(name: str, shape, score, png: str) -> dict:

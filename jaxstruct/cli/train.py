@@ -34,30 +34,52 @@ def _choose_config(args):
     return None, DEFAULT_CONFIG_NAME
 
 
-def run(args) -> int:
+def check_overrides(overrides: list[str]) -> None:
+    from jaxstruct.cli import UsageError
+
+    for text in overrides:
+        if "=" not in text:
+            raise UsageError(f"'{text}' is not an override (expected section.key=value)")
+
+
+def load_run_config(config_path: str | None, overrides: list[str], no_progress: bool = False):
+    """The config at ``config_path`` (None: the embedded default) with ``section.key=value``
+    overrides; a malformed override or config is a ``UsageError`` (one line, exit 2)."""
     from jaxstruct.cli import UsageError
     from jaxstruct.train.config import ConfigError, load_config
 
-    for text in args.overrides:
-        if "=" not in text:
-            raise UsageError(f"'{text}' is not an override (expected section.key=value)")
+    check_overrides(overrides)
+    try:
+        return load_config(config_path, list(overrides) + (["train.progress=false"] if no_progress else []))
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+
+
+def run_training(config, run_dir: str, resume: bool = False) -> dict:
+    """``train`` with its user mistakes (``TrainError``) as a ``UsageError``."""
+    from jaxstruct.cli import UsageError
+    from jaxstruct.train.loop import TrainError, train
+
+    try:
+        return train(config, run_dir, resume=resume)
+    except TrainError as e:
+        raise UsageError(str(e)) from None
+
+
+def run(args) -> int:
+    from jaxstruct.cli import UsageError
+
+    check_overrides(args.overrides)  # before the other checks, so a malformed override is what is reported
     config_path, name = _choose_config(args)
     if args.resume and args.out is None:
         raise UsageError("--resume needs --out RUN_DIR")
-    if args.no_progress:
-        args.overrides = list(args.overrides) + ["train.progress=false"]
-    try:
-        config = load_config(config_path, args.overrides)
-    except ConfigError as e:
-        raise UsageError(str(e)) from None
+    config = load_run_config(config_path, args.overrides, args.no_progress)
     run_dir = args.out or os.path.join("runs", name)
 
-    from jaxstruct.train.loop import TrainError, TrainingInterrupted, train
+    from jaxstruct.train.loop import TrainingInterrupted
 
     try:
-        summary = train(config, run_dir, resume=args.resume)
-    except TrainError as e:
-        raise UsageError(str(e)) from None
+        summary = run_training(config, run_dir, resume=args.resume)
     except TrainingInterrupted as e:
         print(f"jaxstruct train: {e}", file=sys.stderr)
         return 130

@@ -185,8 +185,7 @@ def fit_spec(nodes: Sequence[Node], spec: TreeSpec = TreeSpec()) -> TreeSpec:
     ``max_children`` and ``n_semantics`` are kept (they are model sizes, not data sizes).
     """
     stats = [_analyse(n) for n in nodes]
-    n_edges = [sum(len(f.node.edges) for f in s.flat) for s in stats]
-    n_adj = [sum(e.type == "ADJ" for f in s.flat for e in f.node.edges) for s in stats]
+    n_edges, n_adj = zip(*(_edge_counts(s) for s in stats))
     sides = [len(side) for s in stats for t in s.sym_terms for side in t[2:]]
     return spec._replace(
         max_depth=max(s.max_depth for s in stats),
@@ -203,6 +202,12 @@ def fit_spec(nodes: Sequence[Node], spec: TreeSpec = TreeSpec()) -> TreeSpec:
 
 def _adj_pair_count(structure: _Structure) -> int:
     return sum(len(a) * len(b) for a, b in structure.adj_terms)
+
+
+def _edge_counts(structure: _Structure) -> tuple[int, int]:
+    """(all edges, ADJ edges) of a tree."""
+    types = [e.type for f in structure.flat for e in f.node.edges]
+    return len(types), types.count("ADJ")
 
 
 def _check(structure: _Structure, spec: TreeSpec, sem: Semantics) -> list[int]:
@@ -232,15 +237,12 @@ def _check(structure: _Structure, spec: TreeSpec, sem: Semantics) -> list[int]:
     if len(flat) > spec.max_nodes:
         raise ValueError(f"{flat[0].path}: {len(flat)} nodes, more than TreeSpec.max_nodes="
                          f"{spec.max_nodes} (bucket it with bucket_by_size)")
-    n_edges = sum(len(f.node.edges) for f in flat)
+    n_edges, n_adj = _edge_counts(structure)
     if n_edges > spec.max_edges:
         raise ValueError(f"{flat[0].path}: {n_edges} edges, more than TreeSpec.max_edges={spec.max_edges}")
-    n_adj = sum(e.type == "ADJ" for f in flat for e in f.node.edges)
-    for count, name, limit in ((n_adj, "adjacency", spec.max_adj_edges),
-                               (n_edges - n_adj, "symmetry", spec.max_sym_edges)):
-        if count > limit:
-            field = "max_adj_edges" if name == "adjacency" else "max_sym_edges"
-            raise ValueError(f"{flat[0].path}: {count} {name} edges, more than TreeSpec.{field}={limit}")
+    for count, kind, field in ((n_adj, "adjacency", "max_adj_edges"), (n_edges - n_adj, "symmetry", "max_sym_edges")):
+        if count > getattr(spec, field):
+            raise ValueError(f"{flat[0].path}: {count} {kind} edges, more than TreeSpec.{field}={getattr(spec, field)}")
     if len(structure.sym_terms) > spec.max_subtree_terms:
         raise ValueError(f"{flat[0].path}: {len(structure.sym_terms)} subtree symmetry terms, more "
                          f"than TreeSpec.max_subtree_terms={spec.max_subtree_terms}")
