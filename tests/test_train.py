@@ -598,6 +598,8 @@ def test_bench_train_reports_speed_and_the_recorded_baseline(capsys):
 
     result = measure(batch_size=4, feature_size=8, steps=1, distinct=2)
     assert result["compile_s"] > 0 and result["shapes_per_s"] > 0
+    # warm: a second compile of the step, from the persistent cache the first one wrote
+    assert result["compile_cold_s"] == result["compile_s"] and 0 < result["compile_warm_s"] < result["compile_cold_s"]
     assert result["baseline_shapes_per_s"] == PYTORCH_SHAPES_PER_S
     assert "recorded" in result["baseline"]
     assert result["speedup"] == pytest.approx(result["shapes_per_s"] / PYTORCH_SHAPES_PER_S)

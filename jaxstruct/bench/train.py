@@ -1,17 +1,24 @@
 """``jaxstruct bench train``: the jitted StructureNet train step on synthetic chairs.
 
-Measures the compile time (first call) and the steady-state steps/s and shapes/s of
+Measures the compile time (first call), cold and warm, and the steady-state steps/s and shapes/s of
 ``make_train_step`` for the default model (feature/hidden 256, batch 32) on procedural chairs
 chosen to resemble the released PartNet example (13 nodes, 40 sibling edges: a four-leg base
 whose legs carry all three symmetry types). The PyTorch baseline is a recorded figure: the
 original StructureNet ``train_box.py`` (2 CPU threads, its own per-shape recursion) measured
 on this machine at 3.0 shapes/s; it is not re-measured in the run.
+
+Cold and warm compiles use JAX's persistent compilation cache in a fresh temporary directory
+(never the user's cache, so cold is cold whatever ran before): the first call compiles and
+writes the cache (``compile_cold_s``, also reported as ``compile_s``); then JAX's in-memory
+caches are cleared and the next call traces again and loads the executable from the cache
+(``compile_warm_s``: what the first step costs in a second run of a command).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import tempfile
 import time
 
 PYTORCH_SHAPES_PER_S = 3.0      # recorded: StructureNet train_box.py on this machine (not measured in-run)
@@ -60,6 +67,7 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
     import jax
     import numpy as np
 
+    from jaxstruct.compile_cache import compile_cache_at
     from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
     from jaxstruct.data.semantics import load_semantics
     from jaxstruct.model.config import ModelConfig
@@ -76,10 +84,17 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
     state = init_train_state(jax.random.key(0), config, optimizer)
     train_step = make_train_step(config, optimizer)
 
-    tick = time.perf_counter()
-    state, metrics = train_step(state, batch)
-    jax.block_until_ready((state, metrics))
-    compile_s = time.perf_counter() - tick
+    with tempfile.TemporaryDirectory(prefix="jaxstruct-bench-cache-") as cache_dir, compile_cache_at(cache_dir):
+        jax.clear_caches()  # nothing compiled earlier in this process is reused
+        tick = time.perf_counter()
+        state, metrics = train_step(state, batch)
+        jax.block_until_ready((state, metrics))
+        compile_cold_s = time.perf_counter() - tick
+        jax.clear_caches()  # forget the compiled step in memory; the persistent cache keeps it
+        tick = time.perf_counter()
+        state, metrics = train_step(state, batch)
+        jax.block_until_ready((state, metrics))
+        compile_warm_s = time.perf_counter() - tick
     tick = time.perf_counter()
     for _ in range(steps):
         state, metrics = train_step(state, batch)
@@ -96,7 +111,8 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
         "mean_nodes": float(np.mean([count_nodes(t) for t in chairs])),
         "mean_edges": float(np.mean([_edge_count(t) for t in chairs])),
         "spec": spec._asdict(),
-        "compile_s": compile_s, "step_s": step_s, "steps_per_s": 1.0 / step_s, "shapes_per_s": shapes_per_s,
+        "compile_s": compile_cold_s, "compile_cold_s": compile_cold_s, "compile_warm_s": compile_warm_s,
+        "step_s": step_s, "steps_per_s": 1.0 / step_s, "shapes_per_s": shapes_per_s,
         "baseline_shapes_per_s": PYTORCH_SHAPES_PER_S,
         "baseline": "recorded figure (PyTorch StructureNet train_box.py on this machine), not measured in-run",
         "speedup": shapes_per_s / PYTORCH_SHAPES_PER_S,
@@ -120,7 +136,8 @@ def run(args) -> int:
           f"({result['cpu_count']} CPUs)")
     print(f"  chairs       {result['distinct_chairs']} distinct, {result['mean_nodes']:.1f} nodes / "
           f"{result['mean_edges']:.1f} edges on average (reference {REFERENCE_NODES} / {REFERENCE_EDGES})")
-    print(f"  compile      {result['compile_s']:.1f} s (first call)")
+    print(f"  compile      {result['compile_cold_s']:.1f} s cold (first call, empty persistent cache), "
+          f"{result['compile_warm_s']:.2f} s warm (from the persistent cache, as in a second run)")
     print(f"  speed        {result['steps_per_s']:.2f} steps/s, {result['shapes_per_s']:.1f} shapes/s "
           f"over {result['timed_steps']} steps")
     print(f"  vs PyTorch   {result['speedup']:.1f}x the recorded {PYTORCH_SHAPES_PER_S} shapes/s "

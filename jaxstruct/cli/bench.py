@@ -9,7 +9,7 @@ from __future__ import annotations
 import importlib
 
 _BENCHES = {"moi": "batched MOI + gradient vs the seed paper's scipy solver",
-            "train": "jitted StructureNet train step: compile time, steps/s, shapes/s"}
+            "train": "jitted StructureNet train step: cold and warm compile time, steps/s, shapes/s"}
 
 
 def register(sub) -> None:
