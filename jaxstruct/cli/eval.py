@@ -3,13 +3,18 @@
 recon: reconstruct a split with a checkpoint; leaf-box chamfer distance (2048 points on the
 leaf-box surfaces, StructureNet's eval_recon_box.py), structure distance, leaf-count error,
 edge precision / recall. gen: minimal matching distance and coverage of sample files
-against a split, with the same chamfer distance.
+against a split, with the same chamfer distance, and how many distinct structures the samples
+have. Coverage is measured with as many samples as reference shapes (with fewer it cannot
+reach 1; ``eval gen`` warns).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import sys
+
+import numpy as np
 
 from jaxstruct.eval.metrics import DEFAULT_POINTS  # noqa: F401  (NumPy only; no JAX import)
 
@@ -72,7 +77,10 @@ def _write_json(path: str, payload: dict) -> None:
 
 def format_table(title: str, scores: dict[str, float]) -> str:
     width = max(len(k) for k in scores)
-    return "\n".join([title] + [f"  {k:<{width}}  {v:.4f}" for k, v in scores.items()])
+    def shown(v):
+        return str(v) if isinstance(v, (int, np.integer)) else f"{v:.4f}"
+
+    return "\n".join([title] + [f"  {k:<{width}}  {shown(v)}" for k, v in scores.items()])
 
 
 def _check_points(args) -> None:
@@ -86,8 +94,9 @@ def run_recon(args) -> int:
     from jaxstruct.cli import UsageError
     from jaxstruct.cli.sample import load_model
     from jaxstruct.eval.metrics import mean_scores, reconstruction_scores
+    from jaxstruct.eval.posterior import posterior_statistics, structure_diversity
     from jaxstruct.train.data import DataError, prepare_data_dir
-    from jaxstruct.train.inference import InferenceError, reconstruct_trees
+    from jaxstruct.train.inference import InferenceError, posteriors, reconstruct_trees
 
     _check_points(args)
     if args.limit is not None and args.limit < 1:
@@ -110,11 +119,17 @@ def run_recon(args) -> int:
         raise UsageError(str(e)) from None
     per_shape = reconstruction_scores(gts, preds, n_points=args.points, seed=args.seed)
     means = mean_scores(per_shape)
+    posterior = posterior_statistics(*posteriors(model, gts))
+    diversity = structure_diversity(preds, gts)
     _write_json(args.out, {"kind": "recon", "checkpoint": model.checkpoint, "step": model.step,
                            "data": data_dir, "split": split, "n_shapes": len(gts), "n_points": args.points,
-                           "seed": args.seed, "scores": means,
+                           "seed": args.seed, "scores": means, "posterior": posterior,
+                           "reconstruction_structures": diversity,
                            "per_shape": [{"id": i, **row} for i, row in zip(ids, per_shape)]})
-    print(format_table(f"recon: {len(gts)} shapes of {split} (checkpoint step {model.step})", means))
+    shown = dict(means, posterior_kl_nats=posterior["kl_nats"], active_latent_dims=posterior["active_dims"],
+                 posterior_mu_spread=posterior["mu_spread"],
+                 distinct_reconstructed_structures=diversity["distinct_structures"])
+    print(format_table(f"recon: {len(gts)} shapes of {split} (checkpoint step {model.step})", shown))
     return 0
 
 
@@ -122,6 +137,7 @@ def run_gen(args) -> int:
     from jaxstruct.cli import UsageError
     from jaxstruct.cli.sample import load_shapes
     from jaxstruct.eval.metrics import generation_scores
+    from jaxstruct.eval.posterior import structure_diversity
 
     _check_points(args)
     if not os.path.isdir(args.samples):
@@ -131,10 +147,16 @@ def run_gen(args) -> int:
         raise UsageError(f"--samples {args.samples}: no .json files")
     samples = load_shapes([os.path.join(args.samples, f) for f in files])
     _, references = _load_split(args.data, args.split)
+    if len(samples) < len(references):
+        print(f"jaxstruct eval gen: warning: {len(samples)} samples against {len(references)} references: "
+              f"coverage cannot exceed {len(samples) / len(references):.2f} (the convention is as many "
+              "samples as references)", file=sys.stderr)
     scores = generation_scores(samples, references, n_points=args.points, seed=args.seed)
+    scores.update(structure_diversity(samples, references))
     _write_json(args.out, {"kind": "gen", "samples": args.samples, "data": args.data, "split": args.split,
                            "seed": args.seed, **scores})
     shown = {k: scores[k] for k in ("mmd", "coverage", "sample_to_nearest_reference",
-                                    "mean_sample_leaves", "mean_reference_leaves")}
+                                    "mean_sample_leaves", "mean_reference_leaves", "distinct_structures",
+                                    "samples_with_reference_structure")}
     print(format_table(f"gen: {len(samples)} samples against {len(references)} shapes of {args.split}", shown))
     return 0

@@ -30,6 +30,12 @@ class ModelConfig:
     # over a shape's graphs of a level, the most confident kept (StructureNet: all, C * C * T)
     message_edges_per_graph: int = 16
     variational: bool = True
+    # parameter init: "torch" (StructureNet's nn.Linear default) or "he" (keeps shapes apart
+    # through the encoder's ReLU stack; see layers.init_dense)
+    init: str = "torch"
+    # free bits: each latent dimension's KL (nats, batch mean) counts at least this much, so
+    # the optimiser gains nothing by pushing a dimension below it (0: StructureNet's plain KL)
+    kl_free_nats: float = 0.0
     loss_weight_box: float = 20.0
     loss_weight_anchor: float = 10.0
     loss_weight_leaf: float = 1.0

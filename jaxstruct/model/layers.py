@@ -10,12 +10,28 @@ import jax.numpy as jnp
 Dense = dict  # {"w": (in, out), "b": (out,)}
 
 
-def init_dense(key: jax.Array, in_size: int, out_size: int) -> Dense:
-    """PyTorch ``nn.Linear``'s default init: weights and bias ~ U(-1/sqrt(in), 1/sqrt(in))."""
-    bound = 1.0 / float(in_size) ** 0.5
+INIT_SCHEMES = ("torch", "he")
+
+
+def init_dense(key: jax.Array, in_size: int, out_size: int, scheme: str = "torch") -> Dense:
+    """A freshly initialised layer.
+
+    ``torch``: PyTorch ``nn.Linear``'s default (StructureNet's), weights and bias
+    ~ U(-1/sqrt(in), 1/sqrt(in)). Each ReLU layer then shrinks the spread of its inputs about
+    2.4×, so after the dozen layers a chair's encoder stacks, different shapes get root codes
+    within ~1e-3 of each other. ``he``: weights ~ U(-sqrt(6/in), sqrt(6/in)) (He et al. 2015,
+    variance 2/in) and zero bias, which keeps that spread through the ReLUs.
+    """
     kw, kb = jax.random.split(key)
-    return {"w": jax.random.uniform(kw, (in_size, out_size), jnp.float32, -bound, bound),
-            "b": jax.random.uniform(kb, (out_size,), jnp.float32, -bound, bound)}
+    if scheme == "torch":
+        bound = 1.0 / float(in_size) ** 0.5
+        return {"w": jax.random.uniform(kw, (in_size, out_size), jnp.float32, -bound, bound),
+                "b": jax.random.uniform(kb, (out_size,), jnp.float32, -bound, bound)}
+    if scheme == "he":
+        bound = (6.0 / float(in_size)) ** 0.5
+        return {"w": jax.random.uniform(kw, (in_size, out_size), jnp.float32, -bound, bound),
+                "b": jnp.zeros((out_size,), jnp.float32)}
+    raise ValueError(f"unknown init scheme {scheme!r} (expected one of {', '.join(INIT_SCHEMES)})")
 
 
 def dense(layer: Dense, x: jax.Array) -> jax.Array:
@@ -35,18 +51,3 @@ def split_rows(layer: Dense, sizes: Sequence[int]) -> list[jax.Array]:
     if bounds[-1] != layer["w"].shape[0]:
         raise ValueError(f"row sizes {list(sizes)} do not add up to {layer['w'].shape[0]}")
     return [layer["w"][a:b] for a, b in zip(bounds[:-1], bounds[1:])]
-
-
-def init_mlp(key: jax.Array, sizes: Sequence[int]) -> list[Dense]:
-    """Layers ``sizes[0] -> sizes[1] -> ... -> sizes[-1]``."""
-    keys = jax.random.split(key, len(sizes) - 1)
-    return [init_dense(k, a, b) for k, a, b in zip(keys, sizes[:-1], sizes[1:])]
-
-
-def mlp(layers: Sequence[Dense], x: jax.Array, final_relu: bool = False) -> jax.Array:
-    """ReLU between layers (and after the last one where ``final_relu``)."""
-    for i, layer in enumerate(layers):
-        x = dense(layer, x)
-        if i < len(layers) - 1 or final_relu:
-            x = jax.nn.relu(x)
-    return x

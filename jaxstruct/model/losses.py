@@ -168,6 +168,20 @@ def kl_divergence(mu: jax.Array, logvar: jax.Array) -> jax.Array:
     return -jnp.sum(1 + logvar - jnp.square(mu) - jnp.exp(logvar), axis=-1)
 
 
+def free_nats_kl(mu: jax.Array, logvar: jax.Array, valid: jax.Array, free_nats: float) -> jax.Array:
+    """The KL term with free bits (Kingma et al. 2016), per shape (B,), in StructureNet's units.
+
+    A dimension whose KL, averaged over the batch's valid shapes, is below ``free_nats`` nats
+    counts as exactly ``free_nats`` (no gradient pushes it lower); the others count as usual.
+    The batch mean of the result is ``2 sum_d max(mean_b KL_bd, free_nats)``.
+    """
+    per_dim = -(1 + logvar - jnp.square(mu) - jnp.exp(logvar))  # (B, F), 2 x nats
+    weight = jnp.asarray(valid, per_dim.dtype)[:, None]
+    batch_mean = jnp.sum(per_dim * weight, 0) / jnp.maximum(jnp.sum(weight), 1.0)  # (F,)
+    floor = 2.0 * free_nats
+    return jnp.sum(jnp.where(batch_mean[None, :] > floor, per_dim, floor), axis=-1)
+
+
 def reconstruction_losses(tf: TeacherForced, batch: TreeBatch, config: ModelConfig) -> dict[str, jax.Array]:
     """All unweighted reconstruction terms, each (B,): box (incl. unused slots), anchor, leaf,
     exists, semantic, edge_exists, sym, adj."""

@@ -18,7 +18,7 @@ from jaxstruct.model import decoder as dec
 from jaxstruct.model import encoder as enc
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch, SemanticTables, TeacherForced
-from jaxstruct.model.losses import kl_divergence, reconstruction_losses
+from jaxstruct.model.losses import free_nats_kl, kl_divergence, reconstruction_losses
 from jaxstruct.shape import EDGE_TYPES, Edge, Node
 
 __all__ = ["ModelConfig", "DecodedBatch", "TeacherForced", "ExtraLoss", "init_params", "encode",
@@ -46,27 +46,31 @@ def _batch_mean(per_shape: jax.Array, valid: jax.Array) -> jax.Array:
 
 
 def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
-            extra_loss: ExtraLoss | None = None) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Teacher-forced reconstruction + β·KL, mean over the valid shapes of the batch.
+            extra_loss: ExtraLoss | None = None, kl_scale: jax.Array | float = 1.0
+            ) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Teacher-forced reconstruction + kl_scale·β·KL, mean over the valid shapes of the batch.
 
-    Returns the total and the weighted terms (keys: box, anchor, leaf, exists, semantic,
-    edge_exists, sym, adj, kldiv; ``recon`` = their sum without kldiv; ``total``) plus
-    whatever ``extra_loss`` reports.
+    ``kl_scale`` (a scalar, may be traced) is the KL warm-up factor; the reported ``kldiv``
+    term is β·KL at full weight either way. Returns the total and the weighted terms (keys:
+    box, anchor, leaf, exists, semantic, edge_exists, sym, adj, kldiv; ``recon`` = their sum
+    without kldiv; ``total`` = what is minimised) plus whatever ``extra_loss`` reports.
     """
     mu, logvar = encode(params, batch, config)
+    valid = jnp.asarray(batch.shape_valid)
     if config.variational:
         z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(key, mu.shape, mu.dtype)
         kl = kl_divergence(mu, logvar)
+        kl_objective = kl if config.kl_free_nats <= 0 else free_nats_kl(mu, logvar, valid, config.kl_free_nats)
     else:
         z, kl = mu, jnp.zeros(mu.shape[0], mu.dtype)
+        kl_objective = kl
     decoded = dec.teacher_forced(params["decoder"], z, batch, config)
     per_shape = reconstruction_losses(decoded, batch, config)
     per_shape["kldiv"] = kl
     weights = config.loss_weights()
-    valid = jnp.asarray(batch.shape_valid)
     metrics = {name: weights[name] * _batch_mean(value, valid) for name, value in per_shape.items()}
     metrics["recon"] = sum(metrics[name] for name in RECONSTRUCTION_TERMS)
-    total = metrics["recon"] + metrics["kldiv"]
+    total = metrics["recon"] + kl_scale * weights["kldiv"] * _batch_mean(kl_objective, valid)
     if extra_loss is not None:
         extra, extra_metrics = extra_loss(params, batch, decoded)
         total = total + extra

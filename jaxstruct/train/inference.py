@@ -109,18 +109,25 @@ def reconstruct_trees(model: TrainedModel, trees: Sequence[Node], batch_size: in
     return out
 
 
-def encode_trees(model: TrainedModel, trees: Sequence[Node], batch_size: int = DEFAULT_BATCH) -> np.ndarray:
-    """Posterior means, (len(trees), feature_size)."""
+def posteriors(model: TrainedModel, trees: Sequence[Node], batch_size: int = DEFAULT_BATCH
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior means and log-variances, each (len(trees), feature_size)."""
     import jax
 
     from jaxstruct.model.vae import encode
 
     encode_jit = jax.jit(encode, static_argnums=2)
-    out = np.zeros((len(trees), model.config.model.feature_size), np.float32)
+    f = model.config.model.feature_size
+    mu, logvar = np.zeros((len(trees), f), np.float32), np.zeros((len(trees), f), np.float32)
     for idx, batch in _batches_by_bucket(model, trees, batch_size):
-        mu, _ = encode_jit(model.params, batch, model.config.model)
-        out[idx] = np.asarray(mu)[: len(idx)]
-    return out
+        m, lv = encode_jit(model.params, batch, model.config.model)
+        mu[idx], logvar[idx] = np.asarray(m)[: len(idx)], np.asarray(lv)[: len(idx)]
+    return mu, logvar
+
+
+def encode_trees(model: TrainedModel, trees: Sequence[Node], batch_size: int = DEFAULT_BATCH) -> np.ndarray:
+    """Posterior means, (len(trees), feature_size)."""
+    return posteriors(model, trees, batch_size)[0]
 
 
 def interpolate_trees(model: TrainedModel, tree_a: Node, tree_b: Node, steps: int) -> list[Node]:

@@ -313,19 +313,21 @@ def _setup(config: RunConfig, run_dir: str) -> _Setup:
     val = _encode_split(val_trees, tdata.split_buckets(buckets, n_train, n_train + len(val_trees)), sem, "val")
     t = config.train
     optimizer, train_step, eval_step = step_functions(config.model, t.lr, t.lr_decay_every,
-                                                      t.lr_decay_by, t.weight_decay)
+                                                      t.lr_decay_by, t.weight_decay, t.kl_warmup_steps)
     state = init_train_state(jax.random.key(t.seed), config.model, optimizer)
     return _Setup(data_dir, sem, train, val, optimizer, train_step, eval_step, state)
 
 
 @functools.lru_cache(maxsize=4)
-def step_functions(model_config, lr: float, decay_every: int, decay_rate: float, weight_decay: float):
+def step_functions(model_config, lr: float, decay_every: int, decay_rate: float, weight_decay: float,
+                   kl_warmup_steps: int = 0):
     """``(optimizer, train_step, eval_step)``, cached so that runs in one process (a resumed run,
     tests) reuse the compiled steps."""
     from jaxstruct.train.step import make_eval_step, make_optimizer, make_train_step
 
     optimizer = make_optimizer(lr=lr, decay_every=decay_every, decay_rate=decay_rate, weight_decay=weight_decay)
-    return optimizer, make_train_step(model_config, optimizer), make_eval_step(model_config)
+    return (optimizer, make_train_step(model_config, optimizer, kl_warmup_steps=kl_warmup_steps),
+            make_eval_step(model_config))
 
 
 def _start_position(config: RunConfig) -> Position:

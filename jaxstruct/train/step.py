@@ -51,8 +51,16 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+def kl_warmup_scale(step: jax.Array, warmup_steps: int) -> jax.Array:
+    """The KL weight's factor at optimizer step ``step``: rises linearly from 0 to 1 over the
+    first ``warmup_steps`` steps (1 throughout when 0, StructureNet's setting)."""
+    if warmup_steps <= 0:
+        return jnp.ones((), jnp.float32)
+    return jnp.clip((step.astype(jnp.float32) + 1.0) / warmup_steps, 0.0, 1.0)
+
+
 def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation,
-                    extra_loss: ExtraLoss | None = None
+                    extra_loss: ExtraLoss | None = None, kl_warmup_steps: int = 0
                     ) -> Callable[[TrainState, TreeBatch], tuple[TrainState, dict[str, jax.Array]]]:
     """``train_step(state, batch) -> (state, metrics)``, jitted.
 
@@ -64,7 +72,8 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
 
     def train_step(state: TrainState, batch: TreeBatch) -> tuple[TrainState, dict[str, jax.Array]]:
         rng, key = jax.random.split(state.rng)
-        (loss, metrics), grads = grad_fn(state.params, batch, key, config, extra_loss)
+        kl_scale = kl_warmup_scale(state.step, kl_warmup_steps)
+        (loss, metrics), grads = grad_fn(state.params, batch, key, config, extra_loss, kl_scale)
         finite = jnp.isfinite(loss) & _all_finite(grads)
         safe_grads = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
         updates, new_opt_state = optimizer.update(safe_grads, state.opt_state, state.params)
