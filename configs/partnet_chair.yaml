@@ -21,5 +21,5 @@ train:
   lr: 1.0e-3
   lr_decay_by: 0.9
   lr_decay_every: 500
-  weight_decay: 1.0e-5
+  weight_decay: 0.0
   checkpoint_every: 500

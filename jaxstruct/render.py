@@ -255,6 +255,44 @@ def render_png(path, boxes, labels, *, interfaces=(), vertices=None, normals=Non
     return path
 
 
+def render_grid(path, shapes, *, row_titles=(), column_titles=(), cell=(260, 260), dpi=100) -> Path:
+    """Draw a grid of shapes (a list of rows, each a list of ``Node`` or None) as one PNG, each
+    cell its leaf boxes coloured by label (no interfaces, forces or legend); returns the path.
+
+    For side-by-side comparisons: ground-truth chairs against their reconstructions, samples.
+    """
+    from jaxstruct.shape import iter_leaves
+
+    rows = [list(r) for r in shapes]
+    n_rows, n_cols = len(rows), max((len(r) for r in rows), default=0)
+    if not n_rows or not n_cols:
+        raise ValueError("render_grid: no shapes")
+    fig = plt.figure(figsize=(n_cols * cell[0] / dpi, n_rows * cell[1] / dpi), dpi=dpi)
+    try:
+        for i, row in enumerate(rows):
+            for j, shape in enumerate(row):
+                if shape is None:
+                    continue
+                ax = fig.add_subplot(n_rows, n_cols, i * n_cols + j + 1, projection="3d")
+                ax.view_init(elev=18, azim=-58)
+                leaves = list(iter_leaves(shape))
+                boxes = np.stack([np.asarray(n.box, np.float64) for n in leaves])
+                corners = all_box_corners(boxes)
+                _draw_boxes(ax, corners, [n.label for n in leaves], np.zeros(len(leaves), bool))
+                _frame_axes(ax, to_plot(corners.reshape(-1, 3)))
+                if i == 0 and j < len(column_titles):
+                    ax.set_title(column_titles[j], fontsize=8)
+                if j == 0 and i < len(row_titles):
+                    ax.text2D(-0.05, 0.5, row_titles[i], transform=ax.transAxes, rotation=90,
+                              va="center", ha="right", fontsize=9)
+        fig.subplots_adjust(left=0.03, right=0.99, top=0.95, bottom=0.01, wspace=0.0, hspace=0.05)
+        path = Path(path)
+        fig.savefig(path, dpi=dpi, facecolor="white")
+    finally:
+        plt.close(fig)
+    return path
+
+
 # --------------------------------------------------------------------------- meshes
 
 

@@ -110,8 +110,43 @@ def test_he_init_keeps_different_chairs_apart_at_the_root():
     batch = trees_to_batch(trees, fit_spec(trees))
     spreads = {}
     for scheme in ("torch", "he"):
-        config = ModelConfig(feature_size=64, hidden_size=64, init=scheme)
+        config = ModelConfig(feature_size=64, hidden_size=64, encoder_init=scheme)
         mu, _ = jax.jit(encode, static_argnums=2)(init_params(jax.random.key(0), config), batch, config)
         mu = np.asarray(mu)
         spreads[scheme] = float(np.sqrt(np.mean(np.var(mu, axis=0))))
     assert spreads["he"] > 30 * spreads["torch"], spreads
+
+
+@pytest.mark.slow
+def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes():
+    """A VAE (He init, KL warm-up) trained on three distinct chairs must use its latent.
+
+    Telling three shapes apart takes at least log 3 = 1.1 nats of KL; with StructureNet's
+    init and no warm-up the same run ends with the reconstructions of all three alike."""
+    import dataclasses
+
+    from test_model import armchair, simple_chair
+
+    from jaxstruct.data.batch import TreeSpec
+    from jaxstruct.model.vae import reconstruct
+    from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step
+
+    trees = [load_shape(EXAMPLE), simple_chair(), armchair()]
+    spec = fit_spec(trees, TreeSpec())
+    batch = trees_to_batch(trees, spec)
+    config = ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth,
+                         decode_max_nodes=40, decode_level_width=6)
+    optimizer = make_optimizer(lr=2e-3)
+    step = make_train_step(config, optimizer, kl_warmup_steps=250)
+    state = init_train_state(jax.random.key(1), config, optimizer)
+    for _ in range(N_VAE_STEPS):
+        state, _ = step(state, batch)
+    mu, logvar = jax.jit(encode, static_argnums=2)(state.params, batch, config)
+    stats = posterior_statistics(np.asarray(mu), np.asarray(logvar))
+    assert stats["kl_nats"] > np.log(3), stats
+    assert stats["active_dims"] >= 2, stats
+    recon = reconstruct(state.params, batch, dataclasses.replace(config, variational=False))
+    assert len({structure_signature(r) for r in recon}) == 3
+
+
+N_VAE_STEPS = 1000

@@ -18,14 +18,15 @@ from jaxstruct.model import boxes, losses
 from jaxstruct.model import decoder as dec
 from jaxstruct.model.decoder import match_children
 from jaxstruct.model.vae import ModelConfig, decode, decoded_to_trees, encode, init_params, reconstruct
-from jaxstruct.shape import Edge, Node, count_nodes, iter_nodes, make_box, make_leaf, make_node
+from jaxstruct.eval.posterior import structure_signature
+from jaxstruct.shape import Edge, Node, count_nodes, iter_leaves, iter_nodes, make_box, make_leaf, make_node
 from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
 
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 HAS_SYNTH = importlib.util.find_spec("jaxstruct.data.synth") is not None
 
 _encode = jax.jit(encode, static_argnums=2)
-N_OVERFIT_STEPS = 250
+N_OVERFIT_STEPS = 1000  # He init at lr 2e-3: three distinct reconstructions from about step 750
 
 
 # ----------------------------------------------------------------------------- shapes
@@ -158,7 +159,7 @@ def eval_step(config):
 def trained(config, batch):
     """A few hundred steps on the three shapes (shared by the overfit, NaN-guard and sampling tests)."""
     probe = lambda params, b, decoded: (0.0 * jnp.mean(decoded.node_box), {"probe": jnp.mean(decoded.node_box)})  # noqa: E731
-    optimizer = make_optimizer(lr=3e-3, weight_decay=0.0)
+    optimizer = make_optimizer(lr=2e-3, weight_decay=0.0)
     step = make_train_step(dataclasses.replace(config, variational=False), optimizer, extra_loss=probe)
     state = init_train_state(jax.random.key(1), config, optimizer)
     history = []
@@ -514,6 +515,20 @@ def test_overfit_drives_reconstruction_down(trained):
     assert last < first / 8, (first, last)  # about 14x on x86 CPU
     assert all(h["skipped"] == 0 for h in history)
     assert "probe" in history[-1]  # the extra_loss hook reports its metrics
+
+
+@pytest.mark.slow
+def test_overfit_shapes_reconstruct_to_distinct_trees(trained, config, batch, trees):
+    """The decoder must read the code: with PyTorch's init the three chairs' codes are nearly
+    collinear (measured: |mu| ratios 1.00 / 1.08 / 1.04) and all three decode to one 7-leaf
+    tree even after 2000 steps, with a teacher-forced loss of 5.4 (slot existence at the
+    marginal probabilities of the three shapes)."""
+    state, _, _ = trained
+    recon = reconstruct(state.params, batch, dataclasses.replace(config, variational=False))
+    assert len({structure_signature(r) for r in recon}) == 3
+    # the armchair (11 leaves) decodes to the largest tree, as in the data
+    leaves = [sum(1 for _ in iter_leaves(r)) for r in recon]
+    assert leaves[2] > max(leaves[:2]), leaves
 
 
 def _check_valid(tree: Node, sem) -> None:

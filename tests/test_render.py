@@ -123,3 +123,23 @@ def test_export_mesh_rejects_unknown_suffix(tmp_path):
         export_mesh(tmp_path / "chair.stl", boxes, labels)
     assert "\n" not in str(error.value)
     assert not (tmp_path / "chair.stl").exists()
+
+
+def test_render_grid_draws_each_cell(tmp_path):
+    from PIL import Image
+
+    from jaxstruct.render import render_grid
+    from jaxstruct.shape import make_box, make_leaf, make_node
+
+    chair = make_node("chair", [make_leaf("seat_surface", make_box((0, 0.5, 0), (1, 0.1, 1))),
+                                make_leaf("leg", make_box((0, 0.2, 0), (0.1, 0.5, 0.1)))])
+    path = render_grid(tmp_path / "grid.png", [[chair, None, chair], [chair]],
+                       row_titles=["a", "b"], column_titles=["x", "y", "z"], cell=(100, 120))
+    image = np.asarray(Image.open(path).convert("L"))
+    assert image.shape == (240, 300)
+    # the empty cell (row 0, column 1) is blank; the drawn ones are not
+    blank = image[20:110, 110:190]
+    drawn = image[20:110, 10:90]
+    assert blank.min() > 250 and drawn.min() < 200
+    with pytest.raises(ValueError, match="no shapes"):
+        render_grid(tmp_path / "none.png", [])

@@ -48,7 +48,11 @@ def test_synthetic_chair_yaml_is_the_embedded_default():
     config = default_config()
     assert (config.model.feature_size, config.model.hidden_size) == (256, 256)
     t = config.train
-    assert (t.lr, t.lr_decay_by, t.lr_decay_every, t.weight_decay, t.batch_size) == (1e-3, 0.9, 500, 1e-5, 32)
+    assert (t.lr, t.lr_decay_by, t.lr_decay_every, t.weight_decay, t.batch_size) == (1e-3, 0.9, 500, 0.0, 32)
+    # the two deliberate differences from StructureNet, one override each away
+    assert (config.model.encoder_init, config.model.decoder_init, t.kl_warmup_steps) == ("he", "he", 500)
+    sn = load_config(None, ["model.encoder_init=torch", "model.decoder_init=torch", "train.kl_warmup_steps=0"])
+    assert (sn.model.encoder_init, sn.train.kl_warmup_steps) == ("torch", 0)
 
 
 def test_partnet_and_smoke_configs_load():
@@ -98,6 +102,8 @@ def test_config_file_errors_name_the_file_and_key(tmp_path, text, expected):
     ("lr=1", "expected section.key=value"),
     ("train.batch_size=many", "'train.batch_size' must be an integer"),
     ("train.batch_size=0", "'train.batch_size' must be at least 1"),
+    ("model.encoder_init=xavier", "'model.encoder_init' must be one of he, torch"),
+    ("train.kl_warmup_steps=-1", "'train.kl_warmup_steps' must be non-negative"),
 ])
 def test_override_errors_name_the_override(override, expected):
     with pytest.raises(ConfigError) as info:

@@ -6,9 +6,14 @@ import dataclasses
 from typing import Any
 
 
+INIT_SCHEMES = ("he", "torch")  # layers.init_dense
+
+
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
     """Sizes, loss weights and decoding thresholds; defaults are StructureNet's box VAE.
+
+    Deliberate difference: ``encoder_init="he"`` (StructureNet: ``"torch"``), see the README.
 
     StructureNet facts (code/config.py, code/model_box.py, code/train_box.py):
     feature/hidden 256, 10 children, 2 encoder and 2 decoder GNN iterations, max pooling
@@ -30,9 +35,10 @@ class ModelConfig:
     # over a shape's graphs of a level, the most confident kept (StructureNet: all, C * C * T)
     message_edges_per_graph: int = 16
     variational: bool = True
-    # parameter init: "torch" (StructureNet's nn.Linear default) or "he" (keeps shapes apart
-    # through the encoder's ReLU stack; see layers.init_dense)
-    init: str = "torch"
+    # parameter init of the encoder / decoder layers: "he" keeps shapes apart through the
+    # encoder's ReLU stack, "torch" is StructureNet's nn.Linear default (see layers.init_dense)
+    encoder_init: str = "he"
+    decoder_init: str = "he"
     # free bits: each latent dimension's KL (nats, batch mean) counts at least this much, so
     # the optimiser gains nothing by pushing a dimension below it (0: StructureNet's plain KL)
     kl_free_nats: float = 0.0

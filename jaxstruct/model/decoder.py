@@ -70,19 +70,19 @@ def init_decoder(key: jax.Array, config: ModelConfig) -> dict:
     iters = config.num_dec_gnn_iterations
     keys = iter(jax.random.split(key, 16 + iters))
     return {
-        "sample": [init_dense(next(keys), f, h, scheme=config.init), init_dense(next(keys), h, f, scheme=config.init)],
-        "box": {"hidden": init_dense(next(keys), f, h, scheme=config.init), "center": init_dense(next(keys), h, 3, scheme=config.init),
-                "size": init_dense(next(keys), h, 3, scheme=config.init), "rot": init_dense(next(keys), h, 6, scheme=config.init)},
-        "leaf": [init_dense(next(keys), f, h, scheme=config.init), init_dense(next(keys), h, 1, scheme=config.init)],
+        "sample": [init_dense(next(keys), f, h, scheme=config.decoder_init), init_dense(next(keys), h, f, scheme=config.decoder_init)],
+        "box": {"hidden": init_dense(next(keys), f, h, scheme=config.decoder_init), "center": init_dense(next(keys), h, 3, scheme=config.decoder_init),
+                "size": init_dense(next(keys), h, 3, scheme=config.decoder_init), "rot": init_dense(next(keys), h, 6, scheme=config.decoder_init)},
+        "leaf": [init_dense(next(keys), f, h, scheme=config.decoder_init), init_dense(next(keys), h, 1, scheme=config.decoder_init)],
         "child": {
-            "parent": init_dense(next(keys), f, h * c, scheme=config.init),
-            "exists": init_dense(next(keys), h, 1, scheme=config.init),
-            "edge_latent": init_dense(next(keys), 2 * h, h, scheme=config.init),
-            "edge_exists": init_dense(next(keys), h, t, scheme=config.init),
-            "message": [init_dense(next(keys), 3 * h + t, h, scheme=config.init) for _ in range(iters)],
-            "child": init_dense(next(keys), h * (iters + 1), h, scheme=config.init),
-            "sem": init_dense(next(keys), h, s, scheme=config.init),
-            "child2": init_dense(next(keys), h, f, scheme=config.init),
+            "parent": init_dense(next(keys), f, h * c, scheme=config.decoder_init),
+            "exists": init_dense(next(keys), h, 1, scheme=config.decoder_init),
+            "edge_latent": init_dense(next(keys), 2 * h, h, scheme=config.decoder_init),
+            "edge_exists": init_dense(next(keys), h, t, scheme=config.decoder_init),
+            "message": [init_dense(next(keys), 3 * h + t, h, scheme=config.decoder_init) for _ in range(iters)],
+            "child": init_dense(next(keys), h * (iters + 1), h, scheme=config.decoder_init),
+            "sem": init_dense(next(keys), h, s, scheme=config.decoder_init),
+            "child2": init_dense(next(keys), h, f, scheme=config.decoder_init),
         },
     }
 

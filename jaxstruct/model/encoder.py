@@ -23,12 +23,12 @@ def init_encoder(key: jax.Array, config: ModelConfig) -> dict:
     iters = config.num_gnn_iterations
     keys = iter(jax.random.split(key, 6 + iters))
     return {
-        "box": init_dense(next(keys), 12, f, scheme=config.init),
-        "child": init_dense(next(keys), f + s, h, scheme=config.init),
-        "message": [init_dense(next(keys), 2 * h + t, h, scheme=config.init) for _ in range(iters)],
-        "parent": init_dense(next(keys), h * (iters + 1), f, scheme=config.init),
-        "sampler": {"hidden": init_dense(next(keys), f, h, scheme=config.init), "mu": init_dense(next(keys), h, f, scheme=config.init),
-                    "logvar": init_dense(next(keys), h, f, scheme=config.init)},
+        "box": init_dense(next(keys), 12, f, scheme=config.encoder_init),
+        "child": init_dense(next(keys), f + s, h, scheme=config.encoder_init),
+        "message": [init_dense(next(keys), 2 * h + t, h, scheme=config.encoder_init) for _ in range(iters)],
+        "parent": init_dense(next(keys), h * (iters + 1), f, scheme=config.encoder_init),
+        "sampler": {"hidden": init_dense(next(keys), f, h, scheme=config.encoder_init), "mu": init_dense(next(keys), h, f, scheme=config.encoder_init),
+                    "logvar": init_dense(next(keys), h, f, scheme=config.encoder_init)},
     }
 
 

@@ -7,10 +7,9 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 
+from jaxstruct.model.config import INIT_SCHEMES
+
 Dense = dict  # {"w": (in, out), "b": (out,)}
-
-
-INIT_SCHEMES = ("torch", "he")
 
 
 def init_dense(key: jax.Array, in_size: int, out_size: int, scheme: str = "torch") -> Dense:

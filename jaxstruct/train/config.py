@@ -54,8 +54,8 @@ class TrainConfig:
     lr: float = 1e-3
     lr_decay_by: float = 0.9           # multiply the learning rate by this ...
     lr_decay_every: int = 500          # ... every this many optimizer steps (StepLR)
-    weight_decay: float = 1e-5
-    kl_warmup_steps: int = 0           # KL weight ramps 0 -> 1 over this many steps (0: StructureNet)
+    weight_decay: float = 0.0          # StructureNet defines 1e-5 but never passes it to Adam
+    kl_warmup_steps: int = 500         # KL weight ramps 0 -> 1 over this many steps (0: StructureNet)
     checkpoint_every: int = 500        # optimizer steps between checkpoints (and one at the end)
     keep_checkpoints: int = 5          # newest checkpoints kept; 0 keeps all
     log_every: int = 10                # optimizer steps per metrics.csv row (means over the interval)
@@ -288,6 +288,8 @@ def config_differences(a: RunConfig, b: RunConfig) -> list[str]:
 
 def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
+    from jaxstruct.model.config import INIT_SCHEMES
+
     data, train = config.data, config.train
     checks = [
         (data.source in DATA_SOURCES, "data.source", f"must be one of {', '.join(DATA_SOURCES)}"),
@@ -302,6 +304,10 @@ def validate_config(config: RunConfig, source: str) -> None:
         (0 < train.lr_decay_by <= 1, "train.lr_decay_by", "must be in (0, 1]"),
         (train.lr_decay_every >= 1, "train.lr_decay_every", "must be at least 1"),
         (train.weight_decay >= 0, "train.weight_decay", "must be non-negative"),
+        (train.kl_warmup_steps >= 0, "train.kl_warmup_steps", "must be non-negative"),
+        (config.model.encoder_init in INIT_SCHEMES, "model.encoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),
+        (config.model.decoder_init in INIT_SCHEMES, "model.decoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),
+        (config.model.kl_free_nats >= 0, "model.kl_free_nats", "must be non-negative"),
         (train.checkpoint_every >= 1, "train.checkpoint_every", "must be at least 1"),
         (train.keep_checkpoints >= 0, "train.keep_checkpoints", "must be non-negative"),
         (train.log_every >= 1, "train.log_every", "must be at least 1"),

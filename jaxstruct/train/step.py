@@ -2,9 +2,9 @@
 
 StructureNet (code/train_box.py): Adam at lr 1e-3, StepLR every 500 steps by 0.9 (stepped
 per batch), the mean loss over a batch of 32 shapes. ``config.py`` defines
-``weight_decay=1e-5`` but ``train_box.py`` never passes it to Adam; here it is applied the
-way ``torch.optim.Adam(weight_decay=...)`` would (L2 added to the gradient before Adam).
-Pass ``weight_decay=0`` to match StructureNet's runs exactly.
+``weight_decay=1e-5`` but ``train_box.py`` never passes it to Adam, so the default here is
+0; a positive value is applied the way ``torch.optim.Adam(weight_decay=...)`` would (L2 added
+to the gradient before Adam).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ class TrainState(NamedTuple):
 
 
 def make_optimizer(lr: float = 1e-3, decay_every: int = 500, decay_rate: float = 0.9,
-                   weight_decay: float = 1e-5) -> optax.GradientTransformation:
+                   weight_decay: float = 0.0) -> optax.GradientTransformation:
     """Adam with StructureNet's staircase schedule ``lr * decay_rate ** (step // decay_every)``."""
     schedule = optax.exponential_decay(lr, transition_steps=decay_every, decay_rate=decay_rate,
                                        staircase=True)
