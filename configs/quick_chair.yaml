@@ -20,7 +20,6 @@ model:
 
 train:
   epochs: 40
-  kl_warmup_steps: 250       # a quarter of the run
   batch_size: 32
   checkpoint_every: 500
   log_every: 10

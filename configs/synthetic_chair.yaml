@@ -21,8 +21,8 @@ model:                       # jaxstruct.model.config.ModelConfig (StructureNet'
   num_gnn_iterations: 2
   num_dec_gnn_iterations: 2
   variational: true
-  encoder_init: he           # StructureNet: torch (see the README: why)
-  decoder_init: he           # StructureNet: torch
+  encoder_init: torch        # or he (see the README)
+  decoder_init: torch
   kl_free_nats: 0.0
   loss_weight_box: 20.0
   loss_weight_anchor: 10.0
@@ -49,7 +49,7 @@ train:
   lr_decay_by: 0.9           # StepLR: x0.9 every 500 optimizer steps
   lr_decay_every: 500
   weight_decay: 0.0          # StructureNet defines 1e-5 but never passes it to Adam
-  kl_warmup_steps: 500       # StructureNet: 0 (see the README: why)
+  kl_warmup_steps: 0         # KL weight ramp (see the README)
   checkpoint_every: 500      # StructureNet's checkpoint_interval
   keep_checkpoints: 5
   log_every: 10

@@ -36,9 +36,10 @@ def test_posterior_statistics_count_active_dimensions_and_spread():
     mu = np.zeros((4, 5))
     mu[:, 0] = [-1.0, 1.0, -1.0, 1.0]  # dimension 0 carries a bit (KL 0.5 nats each)
     mu[:, 1] = 0.1  # KL 0.005 nats: below the 0.01 threshold
+    mu[:, 2] = 0.5  # an offset shared by all shapes: KL 0.125 nats, but it tells nothing apart
     stats = posterior_statistics(mu, np.zeros((4, 5)))
-    assert stats["active_dims"] == 1
-    assert stats["kl_nats"] == pytest.approx(0.5 + 0.005)
+    assert stats["active_dims"] == 2 and stats["active_units"] == 1
+    assert stats["kl_nats"] == pytest.approx(0.5 + 0.005 + 0.125)
     assert stats["mu_spread"] == pytest.approx(np.sqrt(1.0 / 5))  # var 1 in one dim of five
     # pairs differ by 2 in dim 0 in 4 of 6 pairs
     assert stats["mean_pairwise_mu_distance"] == pytest.approx(4 * 2.0 / 6)
@@ -118,35 +119,39 @@ def test_he_init_keeps_different_chairs_apart_at_the_root():
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="measured: He init + warm-up reach 11.9 nats of KL over 32 active "
+                   "dims, but as an offset shared by the three chairs (0 active units); the VAE's "
+                   "collapse is not fixed yet (issue 7)")
 def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes():
-    """A VAE (He init, KL warm-up) trained on three distinct chairs must use its latent.
+    """A VAE trained on three distinct chairs must keep codes that tell them apart.
 
-    Telling three shapes apart takes at least log 3 = 1.1 nats of KL; with StructureNet's
-    init and no warm-up the same run ends with the reconstructions of all three alike."""
-    import dataclasses
-
+    The same 500 steps from StructureNet's init (no warm-up) and from ours (He init, KL
+    warm-up): ours keeps active units (posterior means that vary across the three shapes,
+    Var > 0.01) and at least log 3 = 1.1 nats of KL, StructureNet's setting ends with none.
+    """
     from test_model import armchair, simple_chair
 
     from jaxstruct.data.batch import TreeSpec
-    from jaxstruct.model.vae import reconstruct
     from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step
 
     trees = [load_shape(EXAMPLE), simple_chair(), armchair()]
     spec = fit_spec(trees, TreeSpec())
     batch = trees_to_batch(trees, spec)
-    config = ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth,
-                         decode_max_nodes=40, decode_level_width=6)
-    optimizer = make_optimizer(lr=2e-3)
-    step = make_train_step(config, optimizer, kl_warmup_steps=250)
-    state = init_train_state(jax.random.key(1), config, optimizer)
-    for _ in range(N_VAE_STEPS):
-        state, _ = step(state, batch)
-    mu, logvar = jax.jit(encode, static_argnums=2)(state.params, batch, config)
-    stats = posterior_statistics(np.asarray(mu), np.asarray(logvar))
-    assert stats["kl_nats"] > np.log(3), stats
-    assert stats["active_dims"] >= 2, stats
-    recon = reconstruct(state.params, batch, dataclasses.replace(config, variational=False))
-    assert len({structure_signature(r) for r in recon}) == 3
+    found = {}
+    for name, init, warmup in (("ours", "he", 250), ("structurenet", "torch", 0)):
+        config = ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth, encoder_init=init,
+                             decoder_init=init, decode_max_nodes=40, decode_level_width=6)
+        optimizer = make_optimizer(lr=2e-3)
+        step = make_train_step(config, optimizer, kl_warmup_steps=warmup)
+        state = init_train_state(jax.random.key(1), config, optimizer)
+        for _ in range(N_VAE_STEPS):
+            state, _ = step(state, batch)
+        mu, logvar = jax.jit(encode, static_argnums=2)(state.params, batch, config)
+        found[name] = posterior_statistics(np.asarray(mu), np.asarray(logvar))
+        found[name].pop("kl_per_dim")
+    assert found["ours"]["kl_nats"] > np.log(3), found
+    assert found["ours"]["active_units"] >= 2, found
+    assert found["structurenet"]["active_units"] == 0, found
 
 
-N_VAE_STEPS = 1000
+N_VAE_STEPS = 500

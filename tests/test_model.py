@@ -136,8 +136,9 @@ def spec(trees):
 
 @pytest.fixture(scope="module")
 def config(spec):
+    # He init: with StructureNet's the overfit test's chairs decode alike (see its test)
     return ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth,
-                       decode_max_nodes=40, decode_level_width=6)
+                       decode_max_nodes=40, decode_level_width=6, encoder_init="he", decoder_init="he")
 
 
 @pytest.fixture(scope="module")

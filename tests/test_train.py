@@ -49,10 +49,10 @@ def test_synthetic_chair_yaml_is_the_embedded_default():
     assert (config.model.feature_size, config.model.hidden_size) == (256, 256)
     t = config.train
     assert (t.lr, t.lr_decay_by, t.lr_decay_every, t.weight_decay, t.batch_size) == (1e-3, 0.9, 500, 0.0, 32)
-    # the two deliberate differences from StructureNet, one override each away
-    assert (config.model.encoder_init, config.model.decoder_init, t.kl_warmup_steps) == ("he", "he", 500)
-    sn = load_config(None, ["model.encoder_init=torch", "model.decoder_init=torch", "train.kl_warmup_steps=0"])
-    assert (sn.model.encoder_init, sn.train.kl_warmup_steps) == ("torch", 0)
+    # StructureNet's init and plain KL by default; He init and a KL warm-up one override away
+    assert (config.model.encoder_init, config.model.decoder_init, t.kl_warmup_steps) == ("torch", "torch", 0)
+    ours = load_config(None, ["model.encoder_init=he", "model.decoder_init=he", "train.kl_warmup_steps=500"])
+    assert (ours.model.encoder_init, ours.model.decoder_init, ours.train.kl_warmup_steps) == ("he", "he", 500)
 
 
 def test_partnet_and_smoke_configs_load():

@@ -127,6 +127,7 @@ def run_recon(args) -> int:
                            "reconstruction_structures": diversity,
                            "per_shape": [{"id": i, **row} for i, row in zip(ids, per_shape)]})
     shown = dict(means, posterior_kl_nats=posterior["kl_nats"], active_latent_dims=posterior["active_dims"],
+                 active_latent_units=posterior["active_units"],
                  posterior_mu_spread=posterior["mu_spread"],
                  distinct_reconstructed_structures=diversity["distinct_structures"])
     print(format_table(f"recon: {len(gts)} shapes of {split} (checkpoint step {model.step})", shown))

@@ -15,6 +15,7 @@ import numpy as np
 from jaxstruct.shape import Node
 
 ACTIVE_KL_NATS = 0.01  # a latent dimension is "active" when its mean KL exceeds this
+ACTIVE_UNIT_VARIANCE = 0.01  # Burda et al. 2016: active when Var over shapes of E[z_d | x] exceeds this
 
 
 def kl_per_dimension(mu: np.ndarray, logvar: np.ndarray) -> np.ndarray:
@@ -30,7 +31,9 @@ def posterior_statistics(mu: np.ndarray, logvar: np.ndarray, threshold: float = 
     """Summary of posteriors (n, F) of n shapes.
 
     Keys: ``kl_nats`` (mean over shapes of the summed KL), ``active_dims`` (dimensions whose
-    mean KL exceeds ``threshold`` nats), ``mu_spread`` (RMS over dimensions of the standard
+    mean KL exceeds ``threshold`` nats; a posterior offset shared by all shapes counts here),
+    ``active_units`` (dimensions whose posterior mean varies across the shapes with variance
+    above 0.01, Burda et al. 2016: only these can tell shapes apart), ``mu_spread`` (RMS over dimensions of the standard
     deviation of mu across the shapes), ``mean_sigma`` (mean posterior standard deviation),
     ``mean_pairwise_mu_distance`` (mean Euclidean distance between two shapes' means), and
     ``kl_per_dim`` (F floats, mean over shapes).
@@ -46,6 +49,7 @@ def posterior_statistics(mu: np.ndarray, logvar: np.ndarray, threshold: float = 
         pairwise = 0.0
     return {"n_shapes": int(n), "kl_nats": float(kl.sum(axis=1).mean()),
             "active_dims": int(np.sum(per_dim > threshold)), "active_threshold_nats": threshold,
+            "active_units": int(np.sum(np.var(mu, axis=0) > ACTIVE_UNIT_VARIANCE)),
             "mu_spread": float(np.sqrt(np.mean(np.var(mu, axis=0)))),
             "mean_sigma": float(np.mean(np.exp(0.5 * np.asarray(logvar, np.float64)))),
             "mean_pairwise_mu_distance": pairwise, "kl_per_dim": per_dim.tolist()}

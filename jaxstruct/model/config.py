@@ -13,8 +13,6 @@ INIT_SCHEMES = ("he", "torch")  # layers.init_dense
 class ModelConfig:
     """Sizes, loss weights and decoding thresholds; defaults are StructureNet's box VAE.
 
-    Deliberate difference: ``encoder_init="he"`` (StructureNet: ``"torch"``), see the README.
-
     StructureNet facts (code/config.py, code/model_box.py, code/train_box.py):
     feature/hidden 256, 10 children, 2 encoder and 2 decoder GNN iterations, max pooling
     over children, mean over edges; loss weights box 20, anchor 10, leaf 1, exists 1,
@@ -37,8 +35,8 @@ class ModelConfig:
     variational: bool = True
     # parameter init of the encoder / decoder layers: "he" keeps shapes apart through the
     # encoder's ReLU stack, "torch" is StructureNet's nn.Linear default (see layers.init_dense)
-    encoder_init: str = "he"
-    decoder_init: str = "he"
+    encoder_init: str = "torch"
+    decoder_init: str = "torch"
     # free bits: each latent dimension's KL (nats, batch mean) counts at least this much, so
     # the optimiser gains nothing by pushing a dimension below it (0: StructureNet's plain KL)
     kl_free_nats: float = 0.0

@@ -55,7 +55,7 @@ class TrainConfig:
     lr_decay_by: float = 0.9           # multiply the learning rate by this ...
     lr_decay_every: int = 500          # ... every this many optimizer steps (StepLR)
     weight_decay: float = 0.0          # StructureNet defines 1e-5 but never passes it to Adam
-    kl_warmup_steps: int = 500         # KL weight ramps 0 -> 1 over this many steps (0: StructureNet)
+    kl_warmup_steps: int = 0           # KL weight ramps 0 -> 1 over this many steps (0: StructureNet)
     checkpoint_every: int = 500        # optimizer steps between checkpoints (and one at the end)
     keep_checkpoints: int = 5          # newest checkpoints kept; 0 keeps all
     log_every: int = 10                # optimizer steps per metrics.csv row (means over the interval)
