@@ -63,6 +63,10 @@ def test_partnet_and_smoke_configs_load():
     assert partnet.train.epochs == 200
     smoke = load_config(os.path.join(CONFIGS, "smoke.yaml"))
     assert smoke.data.source == "synthetic" and 100 <= smoke.data.n <= 1000
+    quick = load_config(os.path.join(CONFIGS, "quick_chair.yaml"))
+    assert (quick.data.n, quick.data.n_parts, quick.data.bucket_sizes) == (1000, 14, (26,))
+    assert quick.data.test_split == "test_no_other_less_than_10_parts.txt"
+    assert (quick.model.encoder_init, quick.model.decoder_init, quick.train.kl_warmup_steps) == ("he", "he", 250)
 
 
 def test_overrides_are_yaml_scalars_checked_against_the_schema():
