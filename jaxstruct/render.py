@@ -261,7 +261,7 @@ def render_grid(path, shapes, *, row_titles=(), column_titles=(), cell=(260, 260
 
     For side-by-side comparisons: ground-truth chairs against their reconstructions, samples.
     """
-    from jaxstruct.shape import iter_leaves
+    from jaxstruct.shape import leaf_boxes, leaf_labels
 
     rows = [list(r) for r in shapes]
     n_rows, n_cols = len(rows), max((len(r) for r in rows), default=0)
@@ -275,10 +275,8 @@ def render_grid(path, shapes, *, row_titles=(), column_titles=(), cell=(260, 260
                     continue
                 ax = fig.add_subplot(n_rows, n_cols, i * n_cols + j + 1, projection="3d")
                 ax.view_init(elev=18, azim=-58)
-                leaves = list(iter_leaves(shape))
-                boxes = np.stack([np.asarray(n.box, np.float64) for n in leaves])
-                corners = all_box_corners(boxes)
-                _draw_boxes(ax, corners, [n.label for n in leaves], np.zeros(len(leaves), bool))
+                corners = all_box_corners(leaf_boxes(shape))
+                _draw_boxes(ax, corners, leaf_labels(shape), np.zeros(len(corners), bool))
                 _frame_axes(ax, to_plot(corners.reshape(-1, 3)))
                 if i == 0 and j < len(column_titles):
                     ax.set_title(column_titles[j], fontsize=8)

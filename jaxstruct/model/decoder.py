@@ -12,6 +12,7 @@ GNNChildDecoder, RecursiveDecoder). Two modes, both one vectorised step per dept
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -69,20 +70,21 @@ def init_decoder(key: jax.Array, config: ModelConfig) -> dict:
                      config.n_edge_types, config.max_children)
     iters = config.num_dec_gnn_iterations
     keys = iter(jax.random.split(key, 16 + iters))
+    layer = functools.partial(init_dense, scheme=config.decoder_init)
     return {
-        "sample": [init_dense(next(keys), f, h, scheme=config.decoder_init), init_dense(next(keys), h, f, scheme=config.decoder_init)],
-        "box": {"hidden": init_dense(next(keys), f, h, scheme=config.decoder_init), "center": init_dense(next(keys), h, 3, scheme=config.decoder_init),
-                "size": init_dense(next(keys), h, 3, scheme=config.decoder_init), "rot": init_dense(next(keys), h, 6, scheme=config.decoder_init)},
-        "leaf": [init_dense(next(keys), f, h, scheme=config.decoder_init), init_dense(next(keys), h, 1, scheme=config.decoder_init)],
+        "sample": [layer(next(keys), f, h), layer(next(keys), h, f)],
+        "box": {"hidden": layer(next(keys), f, h), "center": layer(next(keys), h, 3),
+                "size": layer(next(keys), h, 3), "rot": layer(next(keys), h, 6)},
+        "leaf": [layer(next(keys), f, h), layer(next(keys), h, 1)],
         "child": {
-            "parent": init_dense(next(keys), f, h * c, scheme=config.decoder_init),
-            "exists": init_dense(next(keys), h, 1, scheme=config.decoder_init),
-            "edge_latent": init_dense(next(keys), 2 * h, h, scheme=config.decoder_init),
-            "edge_exists": init_dense(next(keys), h, t, scheme=config.decoder_init),
-            "message": [init_dense(next(keys), 3 * h + t, h, scheme=config.decoder_init) for _ in range(iters)],
-            "child": init_dense(next(keys), h * (iters + 1), h, scheme=config.decoder_init),
-            "sem": init_dense(next(keys), h, s, scheme=config.decoder_init),
-            "child2": init_dense(next(keys), h, f, scheme=config.decoder_init),
+            "parent": layer(next(keys), f, h * c),
+            "exists": layer(next(keys), h, 1),
+            "edge_latent": layer(next(keys), 2 * h, h),
+            "edge_exists": layer(next(keys), h, t),
+            "message": [layer(next(keys), 3 * h + t, h) for _ in range(iters)],
+            "child": layer(next(keys), h * (iters + 1), h),
+            "sem": layer(next(keys), h, s),
+            "child2": layer(next(keys), h, f),
         },
     }
 

@@ -6,6 +6,7 @@ The recursion runs as one vectorised step per depth level, deepest first.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -22,13 +23,14 @@ def init_encoder(key: jax.Array, config: ModelConfig) -> dict:
     f, h, s, t = config.feature_size, config.hidden_size, config.n_semantics, config.n_edge_types
     iters = config.num_gnn_iterations
     keys = iter(jax.random.split(key, 6 + iters))
+    layer = functools.partial(init_dense, scheme=config.encoder_init)
     return {
-        "box": init_dense(next(keys), 12, f, scheme=config.encoder_init),
-        "child": init_dense(next(keys), f + s, h, scheme=config.encoder_init),
-        "message": [init_dense(next(keys), 2 * h + t, h, scheme=config.encoder_init) for _ in range(iters)],
-        "parent": init_dense(next(keys), h * (iters + 1), f, scheme=config.encoder_init),
-        "sampler": {"hidden": init_dense(next(keys), f, h, scheme=config.encoder_init), "mu": init_dense(next(keys), h, f, scheme=config.encoder_init),
-                    "logvar": init_dense(next(keys), h, f, scheme=config.encoder_init)},
+        "box": layer(next(keys), 12, f),
+        "child": layer(next(keys), f + s, h),
+        "message": [layer(next(keys), 2 * h + t, h) for _ in range(iters)],
+        "parent": layer(next(keys), h * (iters + 1), f),
+        "sampler": {"hidden": layer(next(keys), f, h), "mu": layer(next(keys), h, f),
+                    "logvar": layer(next(keys), h, f)},
     }
 
 

@@ -163,9 +163,15 @@ def subtree_adjacency(tf: TeacherForced, batch: TreeBatch) -> jax.Array:
     return _sum_shape(2 * jnp.where(exists, per_term, 0.0))
 
 
+def kl_divergence_per_dimension(mu: jax.Array, logvar: jax.Array) -> jax.Array:
+    """StructureNet's KL term per shape and latent dimension (B, F): -(1 + logvar - mu² - exp(logvar)),
+    twice the KL in nats (StructureNet does not halve it)."""
+    return -(1 + logvar - jnp.square(mu) - jnp.exp(logvar))
+
+
 def kl_divergence(mu: jax.Array, logvar: jax.Array) -> jax.Array:
-    """StructureNet's KL term, per shape (B,): -sum(1 + logvar - mu² - exp(logvar)) (no 1/2)."""
-    return -jnp.sum(1 + logvar - jnp.square(mu) - jnp.exp(logvar), axis=-1)
+    """StructureNet's KL term, per shape (B,): the sum of ``kl_divergence_per_dimension``."""
+    return jnp.sum(kl_divergence_per_dimension(mu, logvar), axis=-1)
 
 
 def free_nats_kl(mu: jax.Array, logvar: jax.Array, valid: jax.Array, free_nats: float) -> jax.Array:
@@ -175,7 +181,7 @@ def free_nats_kl(mu: jax.Array, logvar: jax.Array, valid: jax.Array, free_nats: 
     counts as exactly ``free_nats`` (no gradient pushes it lower); the others count as usual.
     The batch mean of the result is ``2 sum_d max(mean_b KL_bd, free_nats)``.
     """
-    per_dim = -(1 + logvar - jnp.square(mu) - jnp.exp(logvar))  # (B, F), 2 x nats
+    per_dim = kl_divergence_per_dimension(mu, logvar)  # (B, F), 2 x nats
     weight = jnp.asarray(valid, per_dim.dtype)[:, None]
     batch_mean = jnp.sum(per_dim * weight, 0) / jnp.maximum(jnp.sum(weight), 1.0)  # (F,)
     floor = 2.0 * free_nats

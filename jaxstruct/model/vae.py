@@ -145,10 +145,12 @@ def decoded_to_trees(decoded: DecodedBatch, sem: Semantics) -> list[Node]:
 
 def reconstruct(params: dict, batch: TreeBatch, config: ModelConfig) -> list[Node]:
     """Encode (posterior mean) and free-decode the valid shapes of a batch."""
-    mu, _ = _encode_jit(params, batch, config)
-    trees = decoded_to_trees(_decode_jit(params, mu, config), load_semantics(config.semantics_path))
+    mu, _ = encode_jit(params, batch, config)
+    trees = decoded_to_trees(decode_jit(params, mu, config), load_semantics(config.semantics_path))
     return [t for t, ok in zip(trees, np.asarray(batch.shape_valid)) if ok]
 
 
-_encode_jit = jax.jit(encode, static_argnums=2)
-_decode_jit = jax.jit(decode, static_argnums=2)
+# Compiled once per process (and config) for every host-side caller: reconstruct, the CLI's
+# sample / reconstruct / interpolate / eval.
+encode_jit = jax.jit(encode, static_argnums=2)
+decode_jit = jax.jit(decode, static_argnums=2)

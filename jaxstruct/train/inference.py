@@ -67,11 +67,8 @@ def sample_trees(model: TrainedModel, n: int, seed: int = 0, batch_size: int = D
 
 def decode_latents(model: TrainedModel, z: np.ndarray, batch_size: int = DEFAULT_BATCH) -> list[Node]:
     """Free decoding of latents z (n, feature_size), in padded batches of ``batch_size``."""
-    import jax
+    from jaxstruct.model.vae import decode_jit, decoded_to_trees
 
-    from jaxstruct.model.vae import decode, decoded_to_trees
-
-    decode_jit = jax.jit(decode, static_argnums=2)
     trees: list[Node] = []
     for start, stop in _chunks(len(z), batch_size):
         chunk = np.zeros((batch_size, z.shape[1]), np.float32)
@@ -112,11 +109,8 @@ def reconstruct_trees(model: TrainedModel, trees: Sequence[Node], batch_size: in
 def posteriors(model: TrainedModel, trees: Sequence[Node], batch_size: int = DEFAULT_BATCH
                ) -> tuple[np.ndarray, np.ndarray]:
     """Posterior means and log-variances, each (len(trees), feature_size)."""
-    import jax
+    from jaxstruct.model.vae import encode_jit
 
-    from jaxstruct.model.vae import encode
-
-    encode_jit = jax.jit(encode, static_argnums=2)
     f = model.config.model.feature_size
     mu, logvar = np.zeros((len(trees), f), np.float32), np.zeros((len(trees), f), np.float32)
     for idx, batch in _batches_by_bucket(model, trees, batch_size):
