@@ -17,7 +17,7 @@ from jaxstruct.io import load_shape, shape_from_dict, shape_to_dict
 from jaxstruct.model import boxes, losses
 from jaxstruct.model import decoder as dec
 from jaxstruct.model.decoder import match_children
-from jaxstruct.model.vae import ModelConfig, decode, decoded_to_trees, encode, init_params, reconstruct
+from jaxstruct.model.vae import ModelConfig, decode, decoded_to_trees, encode, init_params, loss_fn, reconstruct
 from jaxstruct.eval.posterior import structure_signature
 from jaxstruct.shape import Edge, Node, count_nodes, iter_leaves, iter_nodes, make_box, make_leaf, make_node
 from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
@@ -561,3 +561,17 @@ def test_sampling_and_reconstruction_give_valid_hierarchies(trained, config, bat
     for tree in sampled:
         _check_valid(tree, sem)
         assert count_nodes(tree) <= config.decode_max_nodes
+
+
+def test_kl_scale_weights_only_the_kl_in_the_minimised_total(params, batch, config):
+    """The warm-up factor multiplies β·KL in ``total`` and nothing else; ``kldiv`` is reported at
+    full weight."""
+    loss = jax.jit(loss_fn, static_argnums=(3, 4))
+    key = jax.random.key(3)
+    full = {k: float(v) for k, v in loss(params, batch, key, config, None, 1.0)[1].items()}
+    quarter = {k: float(v) for k, v in loss(params, batch, key, config, None, 0.25)[1].items()}
+    assert full["kldiv"] > 0
+    assert quarter["recon"] == pytest.approx(full["recon"], rel=1e-6)
+    assert quarter["kldiv"] == pytest.approx(full["kldiv"], rel=1e-6)
+    assert full["total"] == pytest.approx(full["recon"] + full["kldiv"], rel=1e-6)
+    assert quarter["total"] == pytest.approx(full["recon"] + 0.25 * full["kldiv"], rel=1e-6)
