@@ -6,7 +6,7 @@
 from __future__ import annotations
 
 import functools
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -21,12 +21,13 @@ from jaxstruct.model.decoder import DecodedBatch, SemanticTables, TeacherForced
 from jaxstruct.model.losses import free_nats_kl, kl_divergence, reconstruction_losses
 from jaxstruct.shape import EDGE_TYPES, Edge, Node
 
-__all__ = ["ModelConfig", "DecodedBatch", "TeacherForced", "ExtraLoss", "init_params", "encode",
+__all__ = ["ModelConfig", "DecodedBatch", "TeacherForced", "ExtraLoss", "Forward", "init_params", "encode", "forward",
            "loss_fn", "decode", "decoded_to_trees", "reconstruct", "semantic_tables"]
 
-# extra_loss(params, batch, decoded) -> (scalar, metrics): e.g. physics terms on the
-# teacher-forced boxes; added to the total as is (weight it inside).
-ExtraLoss = Callable[[dict, TreeBatch, TeacherForced], tuple[jax.Array, dict[str, jax.Array]]]
+# extra_loss(params, batch, decoded, key, inputs) -> (scalar, metrics): e.g. the physics terms
+# (jaxstruct.train.physics_loss); added to the total as is (weight it inside). ``key`` is the
+# step's own PRNG key (fold it in before use), ``inputs`` whatever the caller passed to loss_fn.
+ExtraLoss = Callable[[dict, TreeBatch, TeacherForced, jax.Array, Any], tuple[jax.Array, dict[str, jax.Array]]]
 
 RECONSTRUCTION_TERMS = ("box", "anchor", "leaf", "exists", "semantic", "edge_exists", "sym", "adj")
 
@@ -45,26 +46,45 @@ def _batch_mean(per_shape: jax.Array, valid: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(valid, per_shape, 0.0)) / jnp.maximum(jnp.sum(valid), 1)
 
 
+class Forward(NamedTuple):
+    """The differentiable forward pass of ``loss_fn``: posterior (B, F) each, its sample z
+    (B, F) and the teacher-forced decoding of z."""
+
+    mu: jax.Array
+    logvar: jax.Array
+    z: jax.Array
+    decoded: TeacherForced
+
+
+def forward(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig) -> Forward:
+    """Encode, sample z = mu + sigma * eps (eps from ``key``; z = mu when not variational) and
+    decode along the ground-truth structure."""
+    mu, logvar = encode(params, batch, config)
+    if config.variational:
+        z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(key, mu.shape, mu.dtype)
+    else:
+        z = mu
+    return Forward(mu, logvar, z, dec.teacher_forced(params["decoder"], z, batch, config))
+
+
 def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
-            extra_loss: ExtraLoss | None = None, kl_scale: jax.Array | float = 1.0
-            ) -> tuple[jax.Array, dict[str, jax.Array]]:
+            extra_loss: ExtraLoss | None = None, kl_scale: jax.Array | float = 1.0,
+            extra_inputs: Any = None) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Teacher-forced reconstruction + kl_scale·β·KL, mean over the valid shapes of the batch.
 
     ``kl_scale`` (a scalar, may be traced) is the KL warm-up factor; the reported ``kldiv``
     term is β·KL at full weight either way. Returns the total and the weighted terms (keys:
     box, anchor, leaf, exists, semantic, edge_exists, sym, adj, kldiv; ``recon`` = their sum
-    without kldiv; ``total`` = what is minimised) plus whatever ``extra_loss`` reports.
+    without kldiv; ``total`` = what is minimised) plus whatever ``extra_loss`` reports
+    (it is given ``extra_inputs``).
     """
-    mu, logvar = encode(params, batch, config)
+    mu, logvar, _, decoded = forward(params, batch, key, config)
     valid = jnp.asarray(batch.shape_valid)
     if config.variational:
-        z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(key, mu.shape, mu.dtype)
         kl = kl_divergence(mu, logvar)
         kl_objective = kl if config.kl_free_nats <= 0 else free_nats_kl(mu, logvar, valid, config.kl_free_nats)
     else:
-        z, kl = mu, jnp.zeros(mu.shape[0], mu.dtype)
-        kl_objective = kl
-    decoded = dec.teacher_forced(params["decoder"], z, batch, config)
+        kl = kl_objective = jnp.zeros(mu.shape[0], mu.dtype)
     per_shape = reconstruction_losses(decoded, batch, config)
     per_shape["kldiv"] = kl
     weights = config.loss_weights()
@@ -72,7 +92,7 @@ def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
     metrics["recon"] = sum(metrics[name] for name in RECONSTRUCTION_TERMS)
     total = metrics["recon"] + kl_scale * weights["kldiv"] * _batch_mean(kl_objective, valid)
     if extra_loss is not None:
-        extra, extra_metrics = extra_loss(params, batch, decoded)
+        extra, extra_metrics = extra_loss(params, batch, decoded, key, extra_inputs)
         total = total + extra
         metrics.update(extra_metrics)
     metrics["total"] = total

@@ -52,7 +52,9 @@ def _scales(system: ForceSystem):
     mean = jnp.sum(jnp.where(active[:, None], system.centroids, 0.0), axis=0) / n
     spread = jnp.sum(jnp.where(active, jnp.sum((system.centroids - mean) ** 2, axis=1), 0.0)) / n
     size = jnp.sum(jnp.where(active, jnp.cbrt(jnp.maximum(system.weights, 1e-30)), 0.0)) / n
-    return jnp.maximum(weight, 1e-30), jnp.sqrt(spread + size**2)
+    # no active part (nothing grounded, or a padding shape): unit scales keep the solve finite
+    length = jnp.sqrt(jnp.where(jnp.any(active), spread + size**2, 1.0))
+    return jnp.maximum(weight, 1e-30), length
 
 
 def dual_problem(system: ForceSystem, relax: Relaxation) -> tuple[DualProblem, jnp.ndarray, jnp.ndarray]:

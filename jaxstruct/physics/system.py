@@ -86,6 +86,15 @@ def pad_structure(interfaces: Interfaces, n_parts: int, n_verts: int) -> Contact
     )
 
 
+def empty_structure(n_parts: int, n_verts: int) -> ContactStructure:
+    """A padded structure with no part and no vertex (a shape left out of the physics): its
+    MOI and Hover Penalty are 0 with finite gradients."""
+    none = np.zeros(n_verts, np.int32)
+    return ContactStructure(part_mask=np.zeros(n_parts, bool), grounded=np.zeros(n_parts, bool),
+                            mask=np.zeros(n_verts, bool), part_a=none, part_b=none, owner=none,
+                            other=none, axis=none, sign=np.ones(n_verts), planes=np.zeros((n_verts, 2, 2), np.int32))
+
+
 def per_part(x: np.ndarray, n_parts: int, fill) -> np.ndarray:
     out = np.full((n_parts,) + np.shape(x)[1:], fill, dtype=np.asarray(x).dtype)
     out[: len(x)] = x

@@ -1,4 +1,5 @@
-"""Run configuration: YAML files with three sections kept apart — ``data``, ``model``, ``train``.
+"""Run configuration: YAML files with sections kept apart — ``data``, ``model``, ``train`` and
+``physics`` (the MOI + Hover Penalty terms, off unless ``physics.enabled``).
 
 ``load_config(path, overrides)`` reads a file (any subset of keys; the rest take the defaults
 below, which are ``configs/synthetic_chair.yaml``), applies ``section.key=value`` overrides
@@ -20,7 +21,7 @@ from typing import Any
 
 import yaml
 
-SECTIONS = ("data", "model", "train")
+SECTIONS = ("data", "model", "train", "physics")
 DATA_SOURCES = ("synthetic", "files")
 DEFAULT_CONFIG_NAME = "synthetic_chair"
 
@@ -65,12 +66,28 @@ class TrainConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class PhysicsTrainConfig:
+    """MOI + Hover Penalty in the loss (``jaxstruct.train.physics_loss``): off in StructureNet's
+    configs, on in ``configs/*_physics.yaml``."""
+
+    enabled: bool = False
+    w_moi: float = 1.0                 # the paper's weights
+    w_hp: float = 1.0
+    decoding: str = "prior"            # teacher_forced | prior | both: which leaf boxes are scored
+    max_parts: int = 0                 # leaves a shape's physics holds (0: the training data's largest, bucketed)
+    max_vertices: int = 0              # interface vertices a shape's physics holds (0: 12 per part)
+    fraction: float = 1.0              # share of each batch scored (the seed paper: 0.125)
+    host: str = "callback"             # callback (inside the jitted step) | prepass (a forward pass first)
+
+
+@dataclasses.dataclass(frozen=True)
 class RunConfig:
     """A whole run's configuration; ``model`` is a ``ModelConfig``."""
 
     data: DataConfig
     model: Any
     train: TrainConfig
+    physics: PhysicsTrainConfig = PhysicsTrainConfig()
     path: str | None = dataclasses.field(default=None, compare=False)  # the file it came from
 
 
@@ -115,7 +132,7 @@ def _model_config_class():
 
 def _section_fields(section: str) -> dict[str, Any]:
     """key → type hint of one section."""
-    cls = {"data": DataConfig, "train": TrainConfig}.get(section) or _model_config_class()
+    cls = {"data": DataConfig, "train": TrainConfig, "physics": PhysicsTrainConfig}.get(section) or _model_config_class()
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
 
@@ -199,7 +216,8 @@ def config_to_dict(config: RunConfig) -> dict[str, dict]:
     model = config.model.to_dict() if hasattr(config.model, "to_dict") else dataclasses.asdict(config.model)
     return {"data": {k: plain(v) for k, v in dataclasses.asdict(config.data).items()},
             "model": {k: plain(v) for k, v in model.items()},
-            "train": {k: plain(v) for k, v in dataclasses.asdict(config.train).items()}}
+            "train": {k: plain(v) for k, v in dataclasses.asdict(config.train).items()},
+            "physics": dataclasses.asdict(config.physics)}
 
 
 def config_from_dict(data: Any, source: str = "<dict>", overrides: list[str] = ()) -> RunConfig:
@@ -225,6 +243,7 @@ def config_from_dict(data: Any, source: str = "<dict>", overrides: list[str] = (
     config = RunConfig(data=DataConfig(**sections["data"]),
                        model=_build_model_config(model_cls, sections["model"], source),
                        train=TrainConfig(**sections["train"]),
+                       physics=PhysicsTrainConfig(**sections["physics"]),
                        path=None if source.startswith(("<", "override")) else source)
     validate_config(config, source)
     return config
@@ -289,8 +308,9 @@ def config_differences(a: RunConfig, b: RunConfig) -> list[str]:
 def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
     from jaxstruct.model.config import INIT_SCHEMES
+    from jaxstruct.train.physics_loss import DECODINGS, HOST_MODES, PART_BUCKETS
 
-    data, train = config.data, config.train
+    data, train, physics = config.data, config.train, config.physics
     checks = [
         (data.source in DATA_SOURCES, "data.source", f"must be one of {', '.join(DATA_SOURCES)}"),
         (data.source != "files" or bool(data.dir), "data.dir", "must name the data directory when data.source is files"),
@@ -313,6 +333,12 @@ def validate_config(config: RunConfig, source: str) -> None:
         (train.log_every >= 1, "train.log_every", "must be at least 1"),
         (train.max_steps is None or train.max_steps >= 1, "train.max_steps", "must be at least 1"),
         (0 <= train.seed < 2 ** 63, "train.seed", "must be a non-negative 63-bit integer"),
+        (physics.w_moi >= 0 and physics.w_hp >= 0, "physics.w_moi/w_hp", "must be non-negative"),
+        (physics.decoding in DECODINGS, "physics.decoding", f"must be one of {', '.join(DECODINGS)}"),
+        (physics.host in HOST_MODES, "physics.host", f"must be one of {', '.join(HOST_MODES)}"),
+        (0 <= physics.max_parts <= PART_BUCKETS[-1], "physics.max_parts", f"must be between 0 (automatic) and {PART_BUCKETS[-1]}"),
+        (physics.max_vertices >= 0, "physics.max_vertices", "must be non-negative (0: 12 per part)"),
+        (0 < physics.fraction <= 1, "physics.fraction", "must be in (0, 1]"),
     ]
     for ok, key, message in checks:
         if not ok:

@@ -35,6 +35,7 @@ import numpy as np
 
 from jaxstruct.train import checkpoint as ckpt
 from jaxstruct.train import data as tdata
+from jaxstruct.train import sharding
 from jaxstruct.train.config import (RESUMABLE_KEYS, RunConfig, config_differences, config_to_dict,
                                     load_config, save_config)
 
@@ -249,9 +250,11 @@ def _slice_rows(batch, start: int):
 
 def assemble_batch(prepared: Prepared, planned: tdata.PlannedBatch, batch_size: int):
     """A TreeBatch of exactly ``batch_size`` shapes: the planned trees then padding."""
+    from jaxstruct.train.physics_loss import as_model_batch
+
     parts = [prepared.rows[i] for i in planned.indices]
     parts += [prepared.padding[planned.bucket]] * (batch_size - len(parts))
-    return type(parts[0])(*(np.concatenate(fields) for fields in zip(*parts)))
+    return as_model_batch(type(parts[0])(*(np.concatenate(fields) for fields in zip(*parts))))
 
 
 # ----------------------------------------------------------------------------- setup
@@ -265,6 +268,7 @@ class _Setup(NamedTuple):
     train_step: Callable
     eval_step: Callable
     initial_state: object
+    mesh: object               # jax.sharding.Mesh over the local devices (batch axis)
 
 
 def base_spec(config: RunConfig, sem):
@@ -312,22 +316,48 @@ def _setup(config: RunConfig, run_dir: str) -> _Setup:
     train = _encode_split(train_trees, tdata.split_buckets(buckets, 0, n_train), sem, "train")
     val = _encode_split(val_trees, tdata.split_buckets(buckets, n_train, n_train + len(val_trees)), sem, "val")
     t = config.train
+    physics = physics_settings(config, train_trees)
     optimizer, train_step, eval_step = step_functions(config.model, t.lr, t.lr_decay_every,
-                                                      t.lr_decay_by, t.weight_decay, t.kl_warmup_steps)
+                                                      t.lr_decay_by, t.weight_decay, t.kl_warmup_steps, physics)
+    mesh = sharding.data_mesh()
+    problem = sharding.check_batch_size(t.batch_size, mesh)
+    if problem:
+        raise TrainError(problem)
     state = init_train_state(jax.random.key(t.seed), config.model, optimizer)
-    return _Setup(data_dir, sem, train, val, optimizer, train_step, eval_step, state)
+    return _Setup(data_dir, sem, train, val, optimizer, train_step, eval_step, state, mesh)
+
+
+def physics_settings(config: RunConfig, train_trees: list):
+    """The resolved ``PhysicsLossSettings`` of a run (None when physics is off); turns on float64.
+    ``max_parts`` 0 becomes the part bucket of the largest training shape's leaf count."""
+    from jaxstruct.shape import leaf_boxes
+    from jaxstruct.train import physics_loss as pl
+
+    p = config.physics
+    if not p.enabled:
+        return None
+    pl.enable_float64()
+    max_parts = p.max_parts or pl.part_bucket(max(len(leaf_boxes(t)) for t in train_trees))
+    return pl.PhysicsLossSettings(w_moi=p.w_moi, w_hp=p.w_hp, decoding=p.decoding, max_parts=max_parts,
+                                  max_vertices=p.max_vertices or 12 * max_parts, fraction=p.fraction,
+                                  host=p.host)
 
 
 @functools.lru_cache(maxsize=4)
 def step_functions(model_config, lr: float, decay_every: int, decay_rate: float, weight_decay: float,
-                   kl_warmup_steps: int = 0):
+                   kl_warmup_steps: int = 0, physics=None):
     """``(optimizer, train_step, eval_step)``, cached so that runs in one process (a resumed run,
-    tests) reuse the compiled steps."""
+    tests) reuse the compiled steps. ``physics``: ``PhysicsLossSettings`` or None."""
+    from jaxstruct.train import physics_loss as pl
     from jaxstruct.train.step import make_eval_step, make_optimizer, make_train_step
 
     optimizer = make_optimizer(lr=lr, decay_every=decay_every, decay_rate=decay_rate, weight_decay=weight_decay)
-    return (optimizer, make_train_step(model_config, optimizer, kl_warmup_steps=kl_warmup_steps),
-            make_eval_step(model_config))
+    extra = None if physics is None else pl.PhysicsLoss(physics, model_config)
+    train_step = make_train_step(model_config, optimizer, extra_loss=extra, kl_warmup_steps=kl_warmup_steps)
+    eval_step = make_eval_step(model_config, extra_loss=extra)
+    if physics is not None and physics.host == "prepass":
+        train_step, eval_step = pl.prepass_train_step(train_step, extra), pl.prepass_eval_step(eval_step, extra)
+    return optimizer, train_step, eval_step
 
 
 def _start_position(config: RunConfig) -> Position:
@@ -358,15 +388,16 @@ def _check_run_dir(config: RunConfig, run_dir: str, resume: bool) -> str | None:
 
 # ----------------------------------------------------------------------------- validation
 
-def validate(eval_step, params, prepared: Prepared, batch_size: int, seed: int) -> dict[str, float]:
+def validate(eval_step, params, prepared: Prepared, batch_size: int, seed: int, mesh=None) -> dict[str, float]:
     """Mean loss terms over every shape of a split (batch means weighted by valid shapes).
     The posterior samples use keys fixed by ``seed`` and the batch number."""
     import jax
 
+    mesh = sharding.data_mesh() if mesh is None else mesh
     rows, weights = [], []
     base_key = jax.random.key(seed)
     for k, planned in enumerate(tdata.fixed_batches(prepared.buckets, batch_size)):
-        batch = assemble_batch(prepared, planned, batch_size)
+        batch = sharding.shard_batch(assemble_batch(prepared, planned, batch_size), mesh)
         rows.append(_host_metrics(eval_step(params, batch, jax.random.fold_in(base_key, k))))
         weights.append(len(planned.indices))
     return _mean_rows(rows, weights)
@@ -402,7 +433,7 @@ class _Run:
     def train_on(self, planned: tdata.PlannedBatch, batch_number: int) -> dict[str, float]:
         """One optimizer step on a planned batch, then the metrics bookkeeping."""
         t = self.config.train
-        batch = assemble_batch(self.setup.train, planned, t.batch_size)
+        batch = sharding.shard_batch(assemble_batch(self.setup.train, planned, t.batch_size), self.setup.mesh)
         tick = time.perf_counter()
         self.state, metrics = self.setup.train_step(self.state, batch)
         values = _host_metrics(metrics)
@@ -427,7 +458,8 @@ class _Run:
 
     def validate(self) -> None:
         t = self.config.train
-        val = validate(self.setup.eval_step, self.state.params, self.setup.val, t.batch_size, t.seed + 2)
+        val = validate(self.setup.eval_step, self.state.params, self.setup.val, t.batch_size, t.seed + 2,
+                       self.setup.mesh)
         self.last_val_row = self._row("val", val, self.step - self.n_skipped)
         self.log.write(self.last_val_row)
         self.position = self.position._replace(metrics_rows=self.log.rows, last_val_step=self.step)
@@ -491,6 +523,7 @@ def train(config: RunConfig, run_dir: str, resume: bool = False, *,
     os.makedirs(run_dir, exist_ok=True)
     save_config(config, os.path.join(run_dir, CONFIG_FILE))
     state, position, resumed_step = _restore(setup, config, resume_from)
+    state = sharding.replicate(state, setup.mesh)
     log = _MetricsLog(run_dir, position.metrics_rows if resume_from is not None else None, config.train.tensorboard)
     run = _Run(config, run_dir, setup, state, position, log, started)
     t = config.train

@@ -59,10 +59,18 @@ def kl_warmup_scale(step: jax.Array, warmup_steps: int) -> jax.Array:
     return jnp.clip((step.astype(jnp.float32) + 1.0) / warmup_steps, 0.0, 1.0)
 
 
+def step_keys(state: TrainState) -> tuple[jax.Array, jax.Array]:
+    """``(next state's rng, this step's key)``: the key that samples the posterior and that an
+    ``extra_loss`` folds in, so a host pre-pass can reproduce the step's forward pass."""
+    rng, key = jax.random.split(state.rng)
+    return rng, key
+
+
 def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation,
                     extra_loss: ExtraLoss | None = None, kl_warmup_steps: int = 0
                     ) -> Callable[[TrainState, TreeBatch], tuple[TrainState, dict[str, jax.Array]]]:
-    """``train_step(state, batch) -> (state, metrics)``, jitted.
+    """``train_step(state, batch, extra_inputs=None) -> (state, metrics)``, jitted
+    (``extra_inputs`` is handed to ``extra_loss``).
 
     A non-finite loss or gradient leaves params and optimizer state unchanged and counts in
     ``state.n_skipped``. Metrics: the terms of ``loss_fn`` (and of ``extra_loss``), the
@@ -70,10 +78,10 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
     """
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
-    def train_step(state: TrainState, batch: TreeBatch) -> tuple[TrainState, dict[str, jax.Array]]:
-        rng, key = jax.random.split(state.rng)
+    def train_step(state: TrainState, batch: TreeBatch, extra_inputs=None) -> tuple[TrainState, dict[str, jax.Array]]:
+        _, key = step_keys(state)
         kl_scale = kl_warmup_scale(state.step, kl_warmup_steps)
-        (loss, metrics), grads = grad_fn(state.params, batch, key, config, extra_loss, kl_scale)
+        (loss, metrics), grads = grad_fn(state.params, batch, key, config, extra_loss, kl_scale, extra_inputs)
         finite = jnp.isfinite(loss) & _all_finite(grads)
         safe_grads = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
         updates, new_opt_state = optimizer.update(safe_grads, state.opt_state, state.params)
@@ -82,7 +90,8 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
             return jnp.where(finite, new, old)
 
         state = TrainState(step=state.step + 1, params=jax.tree.map(keep, new_params, state.params),
-                           opt_state=jax.tree.map(keep, new_opt_state, state.opt_state), rng=rng,
+                           opt_state=jax.tree.map(keep, new_opt_state, state.opt_state),
+                           rng=step_keys(state)[0],
                            n_skipped=state.n_skipped + (~finite).astype(jnp.int32))
         metrics = dict(metrics, grad_norm=optax.tree.norm(safe_grads),
                        skipped=(~finite).astype(jnp.int32))
@@ -93,9 +102,9 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
 
 def make_eval_step(config: ModelConfig, extra_loss: ExtraLoss | None = None
                    ) -> Callable[[dict, TreeBatch, jax.Array], dict[str, jax.Array]]:
-    """``eval_step(params, batch, key) -> metrics`` (the loss terms), jitted."""
+    """``eval_step(params, batch, key, extra_inputs=None) -> metrics`` (the loss terms), jitted."""
 
-    def eval_step(params: dict, batch: TreeBatch, key: jax.Array) -> dict[str, jax.Array]:
-        return loss_fn(params, batch, key, config, extra_loss)[1]
+    def eval_step(params: dict, batch: TreeBatch, key: jax.Array, extra_inputs=None) -> dict[str, jax.Array]:
+        return loss_fn(params, batch, key, config, extra_loss, extra_inputs=extra_inputs)[1]
 
     return jax.jit(eval_step)

@@ -1,0 +1,287 @@
+"""MOI + Hover Penalty as training losses (Koch et al. 2021), with real gradients, on every shape.
+
+One step::
+
+    leaf boxes the decoder predicts  ──►  host: contact interfaces (numpy + manifold3d)
+          │                                    │ ContactStructure: which planes make which vertex
+          └──────────►  JAX, float64: vertices recomputed from the boxes, MOI solved, Hover Penalty
+                         ──► w_moi · MOI + w_hp · HP, differentiated into the network
+
+The physics sees the leaf boxes of
+
+* ``"teacher_forced"``: the ground-truth structure decoded from the posterior sample (the
+  reconstruction's boxes, already computed by the loss);
+* ``"prior"``: free decodings of z ~ N(0, I), one per batch row (what users sample and what
+  the experiment scores; the discrete decisions are held fixed, the boxes carry the gradient);
+* ``"both"``: the two, concatenated.
+
+The interfaces are discrete (which box faces bound each interface polygon), so holding them
+fixed is exact almost everywhere: the gradient is that of the MOI with the contact structure
+of the current boxes, through the solver's implicit differentiation.
+
+Host work runs ``host="callback"``: inside the jitted step, ``jax.pure_callback`` on
+stop-gradient boxes (one forward pass); or ``host="prepass"``: a jitted forward pass gives the
+boxes, the host their structures, then the step takes them as inputs (a second forward pass,
+the same PRNG key, so the same boxes).
+
+Precision: the physics runs in float64 (``jax_enable_x64``, turned on by ``enable_float64``);
+its relaxation (penalty 1e6 on the residual, 1e-6 regularisation, tolerance 1e-9) puts
+curvatures 1e12 apart in one Hessian, beyond float32. The model stays float32: its batches
+are cast to float32 and the boxes are cast up only at the physics.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxstruct.data.batch import TreeBatch
+from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces
+from jaxstruct.model import vae
+from jaxstruct.model.config import ModelConfig
+from jaxstruct.model.decoder import DecodedBatch, TeacherForced
+from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, shape_physics
+from jaxstruct.physics.system import ContactStructure, empty_structure, pad_structure
+
+DECODINGS = ("teacher_forced", "prior", "both")
+HOST_MODES = ("callback", "prepass")
+PART_BUCKETS = (8, 12, 16, 24, 32, 48, 64)
+_UNIT_BOX = np.array([0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 1, 0], np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsLossSettings:
+    """Static settings of the physics terms (the ``physics`` config section, resolved)."""
+
+    w_moi: float = 1.0
+    w_hp: float = 1.0
+    decoding: str = "prior"
+    max_parts: int = 16              # leaves a shape's physics holds; shapes with more are left out
+    max_vertices: int = 192          # interface vertices a shape's physics holds; likewise
+    fraction: float = 1.0            # share of each batch's rows scored (the seed paper: 1/8)
+    host: str = "callback"
+    physics: PhysicsConfig = PhysicsConfig()
+
+
+def enable_float64() -> None:
+    """The physics needs float64 arrays; the model keeps float32 parameters and batches."""
+    jax.config.update("jax_enable_x64", True)
+
+
+def part_bucket(n_leaves: int) -> int:
+    """The smallest of 8, 12, 16, 24, 32, 48, 64 holding ``n_leaves`` (64 beyond)."""
+    return next((b for b in PART_BUCKETS if b >= n_leaves), PART_BUCKETS[-1])
+
+
+def as_model_batch(batch: TreeBatch) -> TreeBatch:
+    """The batch with float64 arrays cast to float32 (the model's precision, also under x64)."""
+    return type(batch)(*(a.astype(np.float32) if getattr(a, "dtype", None) == np.float64 else a for a in batch))
+
+
+# ----------------------------------------------------------------------------- leaves (JAX)
+
+class LeafBoxes(NamedTuple):
+    """Predicted leaf boxes of R shapes, padded to P parts (leaves in node order).
+
+    boxes: (R, P, 12), unit boxes in the padding; mask: (R, P) bool, a real leaf;
+    scored: (R,) bool, a real shape with 1..P leaves (the others are left out).
+    """
+
+    boxes: jax.Array
+    mask: jax.Array
+    scored: jax.Array
+
+
+def select_leaves(node_box: jax.Array, is_leaf: jax.Array, shape_valid: jax.Array, max_parts: int) -> LeafBoxes:
+    """The first ``max_parts`` leaves of each shape: node_box (R, N, 12), is_leaf (R, N) bool."""
+    r, n = is_leaf.shape
+    if n < max_parts:
+        node_box = jnp.concatenate([node_box, jnp.zeros((r, max_parts - n, 12), node_box.dtype)], axis=1)
+        is_leaf = jnp.concatenate([is_leaf, jnp.zeros((r, max_parts - n), bool)], axis=1)
+        n = max_parts
+    index = jnp.arange(n)
+    order = jnp.argsort(jnp.where(is_leaf, index, n + index), axis=1)[:, :max_parts]
+    count = jnp.sum(is_leaf, axis=1)
+    mask = jnp.arange(max_parts)[None, :] < count[:, None]
+    boxes = jnp.take_along_axis(node_box, order[..., None], axis=1)
+    boxes = jnp.where(mask[..., None], boxes, jnp.asarray(_UNIT_BOX, node_box.dtype))
+    return LeafBoxes(boxes, mask, shape_valid & (count >= 1) & (count <= max_parts))
+
+
+def teacher_forced_leaves(decoded: TeacherForced, batch: TreeBatch, max_parts: int) -> LeafBoxes:
+    """Predicted boxes of the ground-truth leaves."""
+    is_leaf = jnp.asarray(batch.node_exists) & jnp.asarray(batch.node_is_leaf)
+    return select_leaves(decoded.node_box, is_leaf, jnp.asarray(batch.shape_valid), max_parts)
+
+
+def free_decoded_leaves(decoded: DecodedBatch, max_parts: int) -> LeafBoxes:
+    """Boxes of the nodes of a free decoding that have no child (``vae.decoded_to_trees``'s leaves)."""
+    r, n = decoded.node_exists.shape
+    parent = jnp.where(decoded.node_exists & (decoded.node_parent >= 0), decoded.node_parent, n)
+    has_child = jnp.zeros((r, n + 1), bool).at[jnp.arange(r)[:, None], parent].set(True)[:, :n]
+    return select_leaves(decoded.node_box, decoded.node_exists & ~has_child, jnp.ones(r, bool), max_parts)
+
+
+def _concat(parts: list[LeafBoxes]) -> LeafBoxes:
+    return LeafBoxes(*(jnp.concatenate(f) for f in zip(*parts)))
+
+
+def _subset(leaves: LeafBoxes, rows: jax.Array) -> LeafBoxes:
+    return LeafBoxes(*(f[rows] for f in leaves))
+
+
+# ----------------------------------------------------------------------------- host
+
+def host_contact_structures(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray, max_vertices: int,
+                            contact: ContactConfig = ContactConfig()) -> tuple[ContactStructure, np.ndarray]:
+    """Interfaces of each scored shape (numpy in, numpy out): boxes (R, P, 12), mask (R, P),
+    scored (R,) → (ContactStructure with a leading R axis, fits (R,) bool). A shape with more
+    than ``max_vertices`` interface vertices does not fit and gets the empty structure."""
+    r, p = mask.shape
+    rows, fits = [], np.zeros(r, bool)
+    empty = empty_structure(p, max_vertices)
+    for i in range(r):
+        row = empty
+        if scored[i]:
+            interfaces = compute_interfaces(np.asarray(boxes[i][mask[i]], np.float64), contact)
+            if len(interfaces.vert_iface) <= max_vertices:
+                row, fits[i] = pad_structure(interfaces, p, max_vertices), True
+        rows.append(row)
+    return ContactStructure(*(np.stack(field) for field in zip(*rows))), fits
+
+
+def _structure_shapes(r: int, p: int, v: int):
+    def spec(shape, dtype):
+        return jax.ShapeDtypeStruct(shape, dtype)
+
+    index = spec((r, v), np.int32)
+    return (ContactStructure(part_mask=spec((r, p), np.bool_), grounded=spec((r, p), np.bool_),
+                             mask=spec((r, v), np.bool_), part_a=index, part_b=index, owner=index,
+                             other=index, axis=index, sign=spec((r, v), np.float64),
+                             planes=spec((r, v, 2, 2), np.int32)),
+            spec((r,), np.bool_))
+
+
+def contact_structures_callback(leaves: LeafBoxes, settings: PhysicsLossSettings):
+    """``host_contact_structures`` called from inside a jitted function (no gradient flows
+    into the host; the structure is discrete)."""
+    r, p = leaves.mask.shape
+    contact = settings.physics.contact
+
+    def host(boxes, mask, scored):
+        return host_contact_structures(np.asarray(boxes), np.asarray(mask), np.asarray(scored),
+                                       settings.max_vertices, contact)
+
+    return jax.pure_callback(host, _structure_shapes(r, p, settings.max_vertices),
+                             jax.lax.stop_gradient(leaves.boxes), leaves.mask, leaves.scored)
+
+
+# ----------------------------------------------------------------------------- the loss
+
+def physics_results(leaves: LeafBoxes, structure: ContactStructure, config: PhysicsConfig) -> PhysicsResult:
+    """MOI, Hover Penalty and forces of R shapes in float64 (a leading R axis)."""
+    boxes = leaves.boxes.astype(jnp.float64)
+    return jax.vmap(lambda b, s: shape_physics(b, s, config))(boxes, structure)
+
+
+def _mean(values: jax.Array, include: jax.Array) -> jax.Array:
+    return jnp.sum(jnp.where(include, values, 0.0)) / jnp.maximum(jnp.sum(include), 1)
+
+
+def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings, inputs=None) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """``(w_moi · mean MOI + w_hp · mean HP, metrics)`` over the scored shapes of ``leaves``;
+    ``inputs`` = ``(structure, fits)`` from a pre-pass, or None to call the host from here."""
+    structure, fits = contact_structures_callback(leaves, settings) if inputs is None else inputs
+    result = physics_results(leaves, structure, settings.physics)
+    include = leaves.scored & fits
+    moi, hover = _mean(result.moi, include), _mean(result.hover_penalty, include)
+    term = (settings.w_moi * moi + settings.w_hp * hover).astype(jnp.float32)
+    real = jnp.any(leaves.mask, axis=1)
+    metrics = {"moi": moi.astype(jnp.float32), "hover_penalty": hover.astype(jnp.float32), "physics": term,
+               "physics_left_out": jnp.sum(real & ~include).astype(jnp.float32)}
+    return term, metrics
+
+
+class PhysicsLoss:
+    """The physics terms for ``loss_fn``'s ``extra_loss`` hook, and the pre-pass that feeds
+    them when ``host="prepass"``.
+
+    Metrics: ``moi``, ``hover_penalty`` (means over the scored shapes), ``physics``
+    (w_moi · moi + w_hp · hover_penalty, what the total gains) and ``physics_left_out``
+    (real shapes of the scored rows that did not fit ``max_parts`` / ``max_vertices``).
+    """
+
+    def __init__(self, settings: PhysicsLossSettings, model_config: ModelConfig):
+        if settings.decoding not in DECODINGS:
+            raise ValueError(f"physics decoding must be one of {', '.join(DECODINGS)} (got {settings.decoding!r})")
+        if settings.host not in HOST_MODES:
+            raise ValueError(f"physics host must be one of {', '.join(HOST_MODES)} (got {settings.host!r})")
+        self.settings, self.model_config = settings, model_config
+
+    def __hash__(self):
+        return hash((self.settings, self.model_config))
+
+    def __eq__(self, other):
+        return isinstance(other, PhysicsLoss) and (self.settings, self.model_config) == (other.settings, other.model_config)
+
+    def leaves(self, params: dict, batch: TreeBatch, decoded: TeacherForced, key: jax.Array) -> LeafBoxes:
+        """The leaf boxes the physics scores this step (rows: teacher forced, then prior)."""
+        s, config = self.settings, self.model_config
+        parts = []
+        if s.decoding in ("teacher_forced", "both"):
+            parts.append(teacher_forced_leaves(decoded, batch, s.max_parts))
+        if s.decoding in ("prior", "both"):
+            z = jax.random.normal(jax.random.fold_in(key, 1), (batch.node_exists.shape[0], config.feature_size),
+                                  jnp.float32)
+            parts.append(free_decoded_leaves(vae.decode(params, z, config), s.max_parts))
+        leaves = parts[0] if len(parts) == 1 else _concat(parts)
+        n_rows = leaves.mask.shape[0]
+        n_scored = max(1, math.ceil(s.fraction * n_rows))
+        if n_scored < n_rows:
+            rows = jnp.sort(jax.random.permutation(jax.random.fold_in(key, 2), n_rows)[:n_scored])
+            leaves = _subset(leaves, rows)
+        return leaves
+
+    def __call__(self, params: dict, batch: TreeBatch, decoded: TeacherForced, key: jax.Array,
+                 inputs: Any = None) -> tuple[jax.Array, dict[str, jax.Array]]:
+        return physics_term(self.leaves(params, batch, decoded, key), self.settings, inputs)
+
+    def prepass_leaves(self, params: dict, batch: TreeBatch, key: jax.Array) -> LeafBoxes:
+        """The step's forward pass up to the leaf boxes (same key → same boxes), for ``host="prepass"``."""
+        return self.leaves(params, batch, vae.forward(params, batch, key, self.model_config).decoded, key)
+
+
+def prepass_inputs(leaves: LeafBoxes, settings: PhysicsLossSettings):
+    """Host structures for the leaves of a pre-pass: ``(structure, fits)`` as device arrays."""
+    host = jax.device_get(leaves)
+    structure, fits = host_contact_structures(host.boxes, host.mask, host.scored, settings.max_vertices,
+                                              settings.physics.contact)
+    return jax.tree.map(jnp.asarray, structure), jnp.asarray(fits)
+
+
+def prepass_train_step(train_step, physics: PhysicsLoss):
+    """``train_step(state, batch)`` for ``host="prepass"``: a jitted forward pass to the leaf boxes
+    (the step's own key), the host structures, then the jitted step with them as inputs."""
+    from jaxstruct.train.step import step_keys
+
+    leaves_fn = jax.jit(lambda state, batch: physics.prepass_leaves(state.params, batch, step_keys(state)[1]))
+
+    def step(state, batch):
+        return train_step(state, batch, prepass_inputs(leaves_fn(state, batch), physics.settings))
+
+    return step
+
+
+def prepass_eval_step(eval_step, physics: PhysicsLoss):
+    """``eval_step(params, batch, key)`` for ``host="prepass"`` (see ``prepass_train_step``)."""
+    leaves_fn = jax.jit(physics.prepass_leaves)
+
+    def step(params, batch, key):
+        return eval_step(params, batch, key, prepass_inputs(leaves_fn(params, batch, key), physics.settings))
+
+    return step

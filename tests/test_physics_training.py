@@ -1,0 +1,236 @@
+"""MOI + Hover Penalty as training losses (jaxstruct.train.physics_loss): leaf selection, real
+gradients into the network (central differences), physics-only training, the two host modes,
+the training loop's columns and data parallelism."""
+
+import dataclasses
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
+from jaxstruct.data.semantics import load_semantics
+from jaxstruct.data.synth import generate_chair, shape_rng
+from jaxstruct.model import vae
+from jaxstruct.model.config import ModelConfig
+from jaxstruct.shape import leaf_boxes
+from jaxstruct.train import physics_loss as pl
+from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step, step_keys
+
+SETTINGS = pl.PhysicsLossSettings(decoding="teacher_forced", max_parts=8, max_vertices=96)
+
+
+@pytest.fixture(scope="module")
+def sem():
+    return load_semantics()
+
+
+@pytest.fixture(scope="module")
+def config(sem):
+    return ModelConfig(feature_size=16, hidden_size=16, n_semantics=sem.n_semantics, variational=False,
+                       decode_max_nodes=16, decode_level_width=4)
+
+
+@pytest.fixture(scope="module")
+def trees():
+    return [generate_chair(shape_rng(0, i), n_parts=5) for i in range(4)]
+
+
+@pytest.fixture(scope="module")
+def batch(trees, config, sem):
+    spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
+    return pl.as_model_batch(trees_to_batch(trees, spec, sem))
+
+
+@pytest.fixture(scope="module")
+def params(config):
+    return vae.init_params(jax.random.key(0), config)
+
+
+KEY = jax.random.key(3)
+
+
+def _physics_of(config, batch, settings=SETTINGS):
+    loss = pl.PhysicsLoss(settings, config)
+    return lambda p: loss(p, batch, vae.forward(p, batch, KEY, config).decoded, KEY)
+
+
+@pytest.fixture(scope="module")
+def physics_value_and_grad(config, batch):
+    return jax.jit(jax.value_and_grad(_physics_of(config, batch), has_aux=True))
+
+
+# ----------------------------------------------------------------------------- leaves
+
+def test_leaf_selection_keeps_real_leaves_in_node_order_and_leaves_out_big_shapes():
+    node_box = jnp.arange(5 * 12, dtype=jnp.float32).reshape(1, 5, 12)
+    is_leaf = jnp.array([[False, True, False, True, True]])
+    picked = pl.select_leaves(node_box, is_leaf, jnp.array([True]), max_parts=4)
+    np.testing.assert_array_equal(picked.mask, [[True, True, True, False]])
+    np.testing.assert_array_equal(picked.boxes[0, :3], node_box[0, [1, 3, 4]])
+    np.testing.assert_array_equal(picked.boxes[0, 3], pl._UNIT_BOX)
+    assert bool(picked.scored[0])
+    too_many = pl.select_leaves(node_box, is_leaf, jnp.array([True]), max_parts=2)
+    assert not bool(too_many.scored[0])
+    padding = pl.select_leaves(node_box, is_leaf, jnp.array([False]), max_parts=4)
+    assert not bool(padding.scored[0])
+
+
+def test_teacher_forced_and_free_leaves_match_the_trees(batch, trees, config, params, sem):
+    decoded = vae.forward(params, batch, KEY, config).decoded
+    tf = pl.teacher_forced_leaves(decoded, batch, 8)
+    assert np.asarray(tf.mask).sum(1).tolist() == [len(leaf_boxes(t)) for t in trees]
+    z = jax.random.normal(jax.random.key(5), (6, config.feature_size))
+    free = vae.decode(params, z, config)
+    leaves = pl.free_decoded_leaves(free, 64)
+    for row, tree in enumerate(vae.decoded_to_trees(free, sem)):
+        want = np.sort(leaf_boxes(tree)[:, :6], axis=0)
+        got = np.sort(np.asarray(leaves.boxes[row])[np.asarray(leaves.mask[row])][:, :6], axis=0)
+        np.testing.assert_allclose(got, want, atol=1e-5)  # decoded_to_trees clamps sizes at 1e-6
+
+
+# ----------------------------------------------------------------------------- gradients
+
+def test_physics_gradient_into_the_network_matches_central_differences(config, batch, params, physics_value_and_grad):
+    (value, metrics), grads = physics_value_and_grad(params)
+    assert float(metrics["moi"]) > 1.0  # the random network's chairs are far from standing
+    assert float(metrics["physics_left_out"]) == 0
+    grad_norm = float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads))))
+    assert grad_norm > 1.0
+    f = jax.jit(lambda p: _physics_of(config, batch)(p)[0])
+    rng = np.random.default_rng(0)
+    direction = jax.tree.map(lambda x: jnp.asarray(rng.standard_normal(x.shape), x.dtype), params)
+    along = sum(float(jnp.sum(g * d)) for g, d in zip(jax.tree.leaves(grads), jax.tree.leaves(direction)))
+    for h in (3e-4, 1e-4):  # small enough that no contact changes, large for float32 boxes
+        plus = float(f(jax.tree.map(lambda p, d: p + h * d, params, direction)))
+        minus = float(f(jax.tree.map(lambda p, d: p - h * d, params, direction)))
+        assert (plus - minus) / (2 * h) == pytest.approx(along, rel=2e-3)
+
+
+def test_hovering_box_moves_towards_the_grounded_parts_and_lands():
+    """Gradient descent on the training term with boxes as the parameters: a block floating
+    0.2 above a slab on two legs drifts down until it rests on it (HP 0)."""
+    legs = [[x, 0.25, 0, 0.1, 0.5, 0.1] for x in (-0.4, 0.4)]
+    slab = [[0, 0.55, 0, 1.0, 0.1, 0.4]]
+    block = [[0.0, 0.9, 0, 0.2, 0.2, 0.2]]
+    boxes = np.array([b + [1, 0, 0, 0, 1, 0] for b in legs + slab + block], np.float32)[None]
+    settings = dataclasses.replace(SETTINGS, max_parts=4, max_vertices=48)
+    mask = jnp.ones((1, 4), bool)
+
+    def loss(b):
+        return pl.physics_term(pl.LeafBoxes(b, mask, jnp.ones(1, bool)), settings)
+
+    step = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    x = jnp.asarray(boxes)
+    (_, first), grad = step(x)
+    assert float(first["hover_penalty"]) == pytest.approx(0.9 - 0.55, abs=1e-6)  # centroid distance
+    np.testing.assert_allclose(grad[0, 3, :3], [0, 1, 0], atol=1e-6)  # straight down (descent: -grad)
+    history = []
+    for _ in range(40):
+        (_, metrics), grad = step(x)
+        history.append(float(metrics["hover_penalty"]))
+        x = x - 0.01 * grad
+    assert history[0] > 0.3 and history[-1] == 0.0
+    # the block came down and the slab up (HP pulls both centroids together) until they touch
+    gap = (x[0, 3, 1] - x[0, 3, 4] / 2) - (x[0, 2, 1] + x[0, 2, 4] / 2)
+    assert float(gap) < SETTINGS.physics.contact.contact_tol and float(x[0, 3, 1]) < 0.9 - 0.05
+
+
+@pytest.mark.slow
+def test_training_on_the_physics_alone_makes_the_chairs_stand(config, batch, params):
+    """With every StructureNet term weighted 0, Adam on MOI + HP from the random network (all
+    parts stacked in one place, MOI in the hundreds) drives the physics down by 100x."""
+    physics_only = dataclasses.replace(config, **{f"loss_weight_{k}": 0.0 for k in config.loss_weights()})
+    optimizer = make_optimizer(lr=3e-3)
+    step = make_train_step(physics_only, optimizer, extra_loss=pl.PhysicsLoss(SETTINGS, physics_only))
+    state = init_train_state(jax.random.key(0), physics_only, optimizer, params=params)
+    history = []
+    for _ in range(60):
+        state, metrics = step(state, batch)
+        history.append(float(metrics["total"]))
+        assert float(metrics["total"]) == pytest.approx(float(metrics["physics"]), rel=1e-6)
+    assert history[0] > 100 and min(history[-10:]) < history[0] / 100, history[::10]
+
+
+def test_prepass_and_callback_give_the_same_step(config, batch, params):
+    optimizer = make_optimizer()
+    loss = pl.PhysicsLoss(dataclasses.replace(SETTINGS, decoding="both"), config)
+    jitted = make_train_step(config, optimizer, extra_loss=loss)
+    state = init_train_state(jax.random.key(0), config, optimizer, params=params)
+    by_callback, m_callback = jitted(state, batch)
+    by_prepass, m_prepass = pl.prepass_train_step(jitted, loss)(state, batch)
+    for name in ("total", "moi", "hover_penalty", "physics_left_out"):
+        assert float(m_prepass[name]) == pytest.approx(float(m_callback[name]), rel=1e-5, abs=1e-7)
+    for a, b in zip(jax.tree.leaves(by_callback.params), jax.tree.leaves(by_prepass.params)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+        assert a.dtype == jnp.float32  # float64 physics, float32 model
+    assert step_keys(state)[0].shape == state.rng.shape
+
+
+def test_physics_settings_resolve_from_the_config_and_data(trees):
+    from jaxstruct.train.config import ConfigError, load_config
+    from jaxstruct.train.loop import physics_settings
+
+    assert physics_settings(load_config(None), trees) is None
+    on = load_config(None, ["physics.enabled=true", "physics.decoding=both", "physics.fraction=0.125"])
+    settings = physics_settings(on, trees)
+    assert settings.max_parts == pl.part_bucket(max(len(leaf_boxes(t)) for t in trees)) == 8
+    assert (settings.max_vertices, settings.decoding, settings.fraction) == (96, "both", 0.125)
+    assert (settings.w_moi, settings.w_hp) == (1.0, 1.0)
+    with pytest.raises(ConfigError, match="physics.decoding"):
+        load_config(None, ["physics.decoding=free"])
+    with pytest.raises(ConfigError, match="physics.fraction"):
+        load_config(None, ["physics.fraction=0"])
+
+
+def test_fraction_scores_a_random_subset_of_rows(config, batch, params):
+    loss = pl.PhysicsLoss(dataclasses.replace(SETTINGS, fraction=0.5), config)
+    decoded = vae.forward(params, batch, KEY, config).decoded
+    assert loss.leaves(params, batch, decoded, KEY).mask.shape == (2, 8)
+
+
+# ----------------------------------------------------------------------------- data parallel
+
+_TWO_DEVICES = textwrap.dedent("""
+    import jax, numpy as np
+    jax.config.update("jax_enable_x64", True)
+    from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
+    from jaxstruct.data.semantics import load_semantics
+    from jaxstruct.data.synth import generate_chair, shape_rng
+    from jaxstruct.model.config import ModelConfig
+    from jaxstruct.train import physics_loss as pl, sharding
+    from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step
+    assert len(jax.devices()) == 2
+    sem = load_semantics()
+    trees = [generate_chair(shape_rng(0, i), n_parts=5) for i in range(4)]
+    config = ModelConfig(feature_size=16, hidden_size=16, n_semantics=sem.n_semantics,
+                         decode_max_nodes=16, decode_level_width=4)
+    spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
+    batch = pl.as_model_batch(trees_to_batch(trees, spec, sem))
+    settings = pl.PhysicsLossSettings(decoding="both", max_parts=8, max_vertices=96)
+    optimizer = make_optimizer()
+    step = make_train_step(config, optimizer, extra_loss=pl.PhysicsLoss(settings, config))
+    state = init_train_state(jax.random.key(0), config, optimizer)
+    for devices in (jax.devices()[:1], jax.devices()):
+        mesh = sharding.data_mesh(devices)
+        new, metrics = step(sharding.replicate(state, mesh), sharding.shard_batch(batch, mesh))
+        print(len(devices), repr(float(metrics["total"])), repr(float(metrics["physics"])),
+              repr(float(np.abs(np.asarray(new.params["decoder"]["box"]["center"]["w"])).sum())))
+""")
+
+
+@pytest.mark.slow
+def test_two_forced_cpu_devices_give_the_loss_of_one():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    out = subprocess.run([sys.executable, "-c", _TWO_DEVICES], env=env, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = [line.split() for line in out.stdout.splitlines() if line[:1] in "12"]
+    one, two = rows
+    assert (one[0], two[0]) == ("1", "2")
+    for a, b in zip(one[1:], two[1:]):
+        assert float(b) == pytest.approx(float(a), rel=1e-5)
