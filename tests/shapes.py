@@ -11,6 +11,16 @@ def rot_z(theta: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array([c, -s, 0.0]), np.array([s, c, 0.0])
 
 
+def random_rotation(rng: np.random.Generator, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """x and y axes of a random rotation by about ``scale`` radians (a random rotation vector)."""
+    v = rng.normal(size=3) * scale
+    angle = np.linalg.norm(v)
+    k = v / angle
+    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    rotation = np.eye(3) + np.sin(angle) * cross + (1 - np.cos(angle)) * cross @ cross
+    return rotation[:, 0], rotation[:, 1]
+
+
 def block_on_ground(size=(1.0, 1.0, 1.0)) -> np.ndarray:
     return np.stack([make_box((0, size[1] / 2, 0), size)])
 

@@ -80,3 +80,49 @@ def test_tilted_box_touches_the_ground_near_its_lowest_edge():
     polygon = interfaces.polygons()[0]
     assert len(polygon) >= 3
     assert np.ptp(polygon[:, 1]) < 1e-12  # horizontal section
+
+
+def test_interface_polygons_equal_the_section_of_the_3d_boolean_intersection():
+    """The interface polygon (found as manifold3d's 2D intersection of each box's cross-section)
+    is the cross-section of the two grown boxes' 3D Boolean intersection, for tilted boxes too."""
+    import manifold3d
+
+    from jaxstruct.geometry.boxes import BoxFrames
+    from shapes import random_rotation
+
+    rng = np.random.default_rng(7)
+    config = ContactConfig()
+    checked = 0
+    for _ in range(40):
+        x1, y1 = random_rotation(rng, 0.3)
+        x2, y2 = random_rotation(rng, 0.3)
+        lower = make_box((0, 0.25, 0), (0.6, 0.5, 0.4), x1, y1)
+        upper = make_box(rng.uniform(-0.2, 0.2, 3) + [0, 0.65, 0], rng.uniform(0.2, 0.6, 3), x2, y2)
+        boxes = np.stack([lower, upper])
+        interfaces = compute_interfaces(boxes, config)
+        frames = box_frames(boxes)
+        for k in range(interfaces.n_interfaces):
+            a, b = int(interfaces.part_a[k]), int(interfaces.part_b[k])
+            if 2 in (a, b):
+                continue
+            owner, axis = int(interfaces.owner[k]), int(interfaces.axis[k])
+            basis = frames.axes[owner][:, [(axis + 1) % 3, (axis + 2) % 3, axis]]
+            polygon = interfaces.polygons()[k]
+            height = float(polygon[0] @ basis[:, 2])
+
+            def solid(i):
+                f = BoxFrames(*(x[[i]] for x in frames))
+                cube = manifold3d.Manifold.cube(list(2 * f.half_sizes[0] + config.contact_tol), True)
+                return cube.transform(np.concatenate([f.axes[0], f.centers[0][:, None]], axis=1))
+
+            to_local = np.concatenate([basis.T, np.zeros((3, 1))], axis=1)
+            section = (solid(a) ^ solid(b)).transform(to_local).slice(height)
+            (expected,) = [p for p in section.to_polygons() if len(p) >= 3]
+            local = polygon @ basis[:, :2]
+            area = lambda p: 0.5 * abs(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1)))  # noqa: E731
+            assert area(local) == pytest.approx(area(expected), rel=1e-6)
+            # every corner found is a corner of the Boolean's section (collinear slice points dropped)
+            gaps = np.linalg.norm(local[:, None, :] - expected[None, :, :], axis=2).min(axis=1)
+            assert gaps.max() < 1e-7
+            checked += 1
+    assert checked >= 20

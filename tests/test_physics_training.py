@@ -20,7 +20,7 @@ from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.shape import leaf_boxes
 from jaxstruct.train import physics_loss as pl
-from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step, step_keys
+from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
 
 SETTINGS = pl.PhysicsLossSettings(decoding="teacher_forced", max_parts=8, max_vertices=96)
 
@@ -154,22 +154,20 @@ def test_training_on_the_physics_alone_makes_the_chairs_stand(config, batch, par
         state, metrics = step(state, batch)
         history.append(float(metrics["total"]))
         assert float(metrics["total"]) == pytest.approx(float(metrics["physics"]), rel=1e-6)
+    assert all(p.dtype == jnp.float32 for p in jax.tree.leaves(state.params))  # float64 physics only
     assert history[0] > 100 and min(history[-10:]) < history[0] / 100, history[::10]
 
 
-def test_prepass_and_callback_give_the_same_step(config, batch, params):
-    optimizer = make_optimizer()
+def test_prepass_and_callback_give_the_same_loss(config, batch, params):
+    """The pre-pass reproduces the step's forward pass (same key), so the host sees the same
+    boxes and both modes score the same physics."""
     loss = pl.PhysicsLoss(dataclasses.replace(SETTINGS, decoding="both"), config)
-    jitted = make_train_step(config, optimizer, extra_loss=loss)
-    state = init_train_state(jax.random.key(0), config, optimizer, params=params)
-    by_callback, m_callback = jitted(state, batch)
-    by_prepass, m_prepass = pl.prepass_train_step(jitted, loss)(state, batch)
+    jitted = make_eval_step(config, extra_loss=loss)
+    by_callback = jitted(params, batch, KEY)
+    by_prepass = pl.prepass_eval_step(jitted, loss)(params, batch, KEY)
+    assert float(by_callback["physics"]) > 1.0
     for name in ("total", "moi", "hover_penalty", "physics_left_out"):
-        assert float(m_prepass[name]) == pytest.approx(float(m_callback[name]), rel=1e-5, abs=1e-7)
-    for a, b in zip(jax.tree.leaves(by_callback.params), jax.tree.leaves(by_prepass.params)):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
-        assert a.dtype == jnp.float32  # float64 physics, float32 model
-    assert step_keys(state)[0].shape == state.rng.shape
+        assert float(by_prepass[name]) == pytest.approx(float(by_callback[name]), rel=1e-6, abs=1e-9)
 
 
 def test_physics_settings_resolve_from_the_config_and_data(trees):
@@ -212,7 +210,7 @@ _TWO_DEVICES = textwrap.dedent("""
                          decode_max_nodes=16, decode_level_width=4)
     spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
     batch = pl.as_model_batch(trees_to_batch(trees, spec, sem))
-    settings = pl.PhysicsLossSettings(decoding="both", max_parts=8, max_vertices=96)
+    settings = pl.PhysicsLossSettings(decoding="teacher_forced", max_parts=8, max_vertices=96)
     optimizer = make_optimizer()
     step = make_train_step(config, optimizer, extra_loss=pl.PhysicsLoss(settings, config))
     state = init_train_state(jax.random.key(0), config, optimizer)

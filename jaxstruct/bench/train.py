@@ -24,9 +24,16 @@ import time
 PYTORCH_SHAPES_PER_S = 3.0      # recorded: StructureNet train_box.py on this machine (not measured in-run)
 TARGET_SHAPES_PER_S = 90.0      # the goal, 30x the baseline
 REFERENCE_NODES, REFERENCE_EDGES = 13, 40
+TARGET_PHYSICS_OVERHEAD = 1.3   # step with MOI + HP over step without (issue: the paper's 9x for 1/8 of a batch)
 
 
 def add_arguments(parser) -> None:
+    parser.add_argument("--physics", action="store_true",
+                        help="also time the step with MOI + Hover Penalty in the loss: the overhead and its split")
+    parser.add_argument("--decoding", default="prior", choices=("teacher_forced", "prior", "both"),
+                        help="--physics: which leaf boxes the physics scores (default prior)")
+    parser.add_argument("--pretrain-steps", type=int, default=150,
+                        help="--physics: baseline steps before timing, so the boxes look like chairs (default 150)")
     parser.add_argument("--steps", type=int, default=10, help="timed steps after compilation (default 10)")
     parser.add_argument("--batch-size", type=int, default=32, help="shapes per step (default 32)")
     parser.add_argument("--feature-size", type=int, default=256, help="feature and hidden size (default 256)")
@@ -122,12 +129,138 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
     }
 
 
+def _timed(step, state, batch, steps: int):
+    """``(state, metrics, compile_s, step_s)``: the first call (compiles), then ``steps`` timed calls."""
+    import jax
+
+    tick = time.perf_counter()
+    state, metrics = jax.block_until_ready(step(state, batch))
+    compile_s = time.perf_counter() - tick
+    tick = time.perf_counter()
+    for _ in range(steps):
+        state, metrics = step(state, batch)
+    jax.block_until_ready((state, metrics))
+    return state, metrics, compile_s, (time.perf_counter() - tick) / steps
+
+
+def _mean_time(fn, repeats: int) -> float:
+    import jax
+
+    jax.block_until_ready(fn())
+    tick = time.perf_counter()
+    for _ in range(repeats):
+        jax.block_until_ready(fn())
+    return (time.perf_counter() - tick) / repeats
+
+
+def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 10, distinct: int = 8,
+                    seed: int = 0, decoding: str = "prior", pretrain_steps: int = 150) -> dict:
+    """Step time with MOI + HP in the loss over the step without, same batch, same process.
+
+    The baseline trains ``pretrain_steps`` steps first (the last ``steps`` timed) so that the
+    physics sees chair-like boxes, not the random network's pile; both physics steps (host
+    callback, host pre-pass) start from that state. The split of the extra time is measured
+    apart on the leaves of the timed state: ``interfaces_s`` (host), ``solve_s`` (the batched
+    MOI solve), ``gradient_s`` (its backward pass), ``other_s`` (the rest: decoding the prior
+    samples and its backward pass, plumbing).
+    """
+    import jax
+    import numpy as np
+
+    from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
+    from jaxstruct.data.semantics import load_semantics
+    from jaxstruct.model.config import ModelConfig
+    from jaxstruct.shape import leaf_boxes
+    from jaxstruct.train import physics_loss as pl
+    from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step, step_keys
+
+    pl.enable_float64()
+    chairs = pick_chairs(distinct, seed)
+    trees = [chairs[i % len(chairs)] for i in range(batch_size)]
+    sem = load_semantics()
+    config = ModelConfig(feature_size=feature_size, hidden_size=feature_size, n_semantics=sem.n_semantics)
+    spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
+    batch = pl.as_model_batch(trees_to_batch(trees, spec, sem))
+    max_parts = pl.part_bucket(max(len(leaf_boxes(t)) for t in chairs))
+    settings = pl.PhysicsLossSettings(decoding=decoding, max_parts=max_parts, max_vertices=12 * max_parts)
+    physics = pl.PhysicsLoss(settings, config)
+    optimizer = make_optimizer()
+    state = init_train_state(jax.random.key(0), config, optimizer)
+
+    baseline = make_train_step(config, optimizer)
+    state, _, baseline_compile_s, _ = _timed(baseline, state, batch, max(pretrain_steps - steps, 0))
+    state, base_metrics, _, base_step_s = _timed(baseline, state, batch, steps)
+    with_callback = make_train_step(config, optimizer, extra_loss=physics)
+    _, metrics, callback_compile_s, callback_step_s = _timed(with_callback, state, batch, steps)
+    _, _, prepass_compile_s, prepass_step_s = _timed(pl.prepass_train_step(with_callback, physics), state, batch, steps)
+
+    leaves = jax.jit(physics.prepass_leaves)(state.params, batch, step_keys(state)[1])
+    host = jax.device_get(leaves)
+    interfaces_s = _mean_time(lambda: pl.host_contact_structures(host.boxes, host.mask, host.scored,
+                                                                 settings.max_vertices), steps)
+    inputs = pl.prepass_inputs(leaves, settings)
+    solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp[0], settings.physics))
+    solve_s = _mean_time(lambda: solve(leaves, inputs), steps)
+    value_and_grad = jax.jit(jax.value_and_grad(
+        lambda boxes, lv, inp: pl.physics_term(lv._replace(boxes=boxes), settings, inp)[0]))
+    gradient_s = _mean_time(lambda: value_and_grad(leaves.boxes, leaves, inputs), steps) - solve_s
+    result = jax.device_get(solve(leaves, inputs))
+    include = np.asarray(host.scored) & np.asarray(inputs[1])
+    extra_s = callback_step_s - base_step_s
+    device = jax.devices()[0]
+    return {
+        "benchmark": "train_step_physics", "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
+        "cpu_count": os.cpu_count(), "batch_size": batch_size, "feature_size": feature_size, "timed_steps": steps,
+        "decoding": decoding, "pretrain_steps": pretrain_steps, "max_parts": max_parts,
+        "max_vertices": settings.max_vertices, "physics_precision": "float64", "model_precision": "float32",
+        "scored_shapes": int(include.sum()), "rows": int(len(include)),
+        "mean_parts": float(np.asarray(host.mask)[include].sum(axis=1).mean()) if include.any() else 0.0,
+        "mean_vertices": float(np.asarray(inputs[0].mask)[include].sum(axis=1).mean()) if include.any() else 0.0,
+        "mean_newton_steps": float(np.asarray(result.num_steps)[include].mean()) if include.any() else 0.0,
+        "moi": float(metrics["moi"]), "hover_penalty": float(metrics["hover_penalty"]),
+        "recon_at_timing": float(base_metrics["recon"]),
+        "step_s": base_step_s, "physics_step_s": callback_step_s, "prepass_step_s": prepass_step_s,
+        "overhead": callback_step_s / base_step_s, "overhead_prepass": prepass_step_s / base_step_s,
+        "extra_s": extra_s, "interfaces_s": interfaces_s, "solve_s": solve_s, "gradient_s": gradient_s,
+        "other_s": extra_s - interfaces_s - solve_s - gradient_s,
+        "compile_s": {"baseline": baseline_compile_s, "callback": callback_compile_s, "prepass": prepass_compile_s},
+        "target_overhead": TARGET_PHYSICS_OVERHEAD,
+        "meets_target": callback_step_s / base_step_s <= TARGET_PHYSICS_OVERHEAD,
+    }
+
+
+def _print_physics(r: dict) -> None:
+    print(f"train step with MOI + Hover Penalty ({r['decoding']} leaves), batch {r['batch_size']}, "
+          f"feature {r['feature_size']}, on {r['device']} ({r['cpu_count']} CPUs); physics "
+          f"{r['physics_precision']}, model {r['model_precision']}")
+    print(f"  physics saw  {r['scored_shapes']}/{r['rows']} shapes scored, {r['mean_parts']:.1f} parts / "
+          f"{r['mean_vertices']:.0f} vertices, {r['mean_newton_steps']:.1f} Newton steps on average "
+          f"(bucket {r['max_parts']} parts / {r['max_vertices']} vertices; after {r['pretrain_steps']} "
+          f"baseline steps, recon {r['recon_at_timing']:.2f}); MOI {r['moi']:.4g}, HP {r['hover_penalty']:.4g}")
+    print(f"  step         {r['step_s'] * 1e3:.0f} ms without physics, {r['physics_step_s'] * 1e3:.0f} ms with "
+          f"(host callback), {r['prepass_step_s'] * 1e3:.0f} ms with (host pre-pass)")
+    print(f"  overhead     {r['overhead']:.2f}x (callback), {r['overhead_prepass']:.2f}x (pre-pass); "
+          f"goal <= {r['target_overhead']}x: {'met' if r['meets_target'] else 'not met'}")
+    print(f"  extra time   {r['extra_s'] * 1e3:.0f} ms = interfaces {r['interfaces_s'] * 1e3:.0f} ms + solve "
+          f"{r['solve_s'] * 1e3:.0f} ms + gradient {r['gradient_s'] * 1e3:.0f} ms + other {r['other_s'] * 1e3:.0f} ms "
+          f"(measured apart)")
+
+
 def run(args) -> int:
     from jaxstruct.cli import UsageError
 
     for name in ("steps", "batch_size", "feature_size", "distinct"):
         if getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1 (got {getattr(args, name)})")
+    if args.physics:
+        if args.pretrain_steps < 0:
+            raise UsageError(f"--pretrain-steps must be non-negative (got {args.pretrain_steps})")
+        result = measure_physics(args.batch_size, args.feature_size, args.steps, args.distinct, args.seed,
+                                 args.decoding, args.pretrain_steps)
+        print(json.dumps(result) if args.json else "", end="\n" if args.json else "")
+        if not args.json:
+            _print_physics(result)
+        return 0
     result = measure(args.batch_size, args.feature_size, args.steps, args.distinct, args.seed)
     if args.json:
         print(json.dumps(result))

@@ -11,9 +11,9 @@ The rule, deterministic and independent of part order:
    with the smallest push-out depth ``min(hi_a - lo_b, hi_b - lo_a)``: the least translation
    that separates them, which stays right when parts interpenetrate deeply. Ties are broken by
    the boxes' parameters, never by their order.
-4. The interface is the cross-section of the intersection volume (a manifold3d Boolean of the
-   grown boxes) by the plane normal to that axis through the middle of the overlap interval along
-   it. Its vertices (at most 8 for two boxes) are kept with the two face planes each lies on, so
+4. The interface is the cross-section of the intersection volume of the grown boxes by the
+   plane normal to that axis through the middle of the overlap interval along it: manifold3d's
+   Boolean intersection of the two boxes' cross-sections (the same polygon, found in 2D). Its vertices (at most 8 for two boxes) are kept with the two face planes each lies on, so
    JAX can recompute every vertex from the box parameters (``jaxstruct.physics.system``) and
    gradients reach centres, sizes and axes.
 """
@@ -91,81 +91,143 @@ def with_ground(frames: BoxFrames, config: ContactConfig) -> BoxFrames:
 
 
 def compute_interfaces(boxes: np.ndarray, config: ContactConfig = ContactConfig()) -> Interfaces:
-    """Interfaces of leaf boxes (P, 12); see the module docstring for the rule."""
+    """Interfaces of leaf boxes (P, 12); see the module docstring for the rule.
+
+    Everything but the polygon clipping is vectorised over all candidate pairs at once; the
+    clipping is manifold3d's (the cross-section of each grown box by the pair's section plane,
+    then their Boolean intersection: the section of the two boxes' intersection volume).
+    """
     frames = box_frames(boxes)
     n_parts = len(frames.centers)
     all_frames = with_ground(frames, config)
-    keys = [tuple(np.round(np.asarray(b, float), 9)) for b in np.asarray(boxes).reshape(-1, 12)]
-    keys.append(("ground",))
+    ranks = _key_ranks(boxes)
     normals, offsets = face_planes(all_frames, config.contact_tol / 2)
 
-    pairs = [tuple(p) for p in candidate_pairs(frames, config.contact_tol)]
     lowest = corners(frames)[..., 1].min(axis=1)
-    pairs += [(n_parts, i) for i in np.flatnonzero(lowest < lowest.min() + config.ground_tol)]
+    on_ground = np.flatnonzero(lowest < lowest.min() + config.ground_tol)
+    pairs = np.concatenate([candidate_pairs(frames, config.contact_tol).reshape(-1, 2),
+                            np.stack([np.full(len(on_ground), n_parts), on_ground], axis=1)]).astype(np.int64)
+    if len(pairs) == 0:
+        return _assemble([], n_parts)
+    owner, axis, sign = _normal_axes(all_frames, ranks, pairs, n_parts)
+    u = all_frames.axes[owner, :, axis]  # (M, 3)
+    lo_a, hi_a = _intervals(all_frames, pairs[:, 0], u)
+    lo_b, hi_b = _intervals(all_frames, pairs[:, 1], u)
+    height = (np.maximum(lo_a, lo_b) + np.minimum(hi_a, hi_b)) / 2
+    e1 = all_frames.axes[owner, :, (axis + 1) % 3]
+    e2 = all_frames.axes[owner, :, (axis + 2) % 3]
 
+    polygons = _sections(all_frames, pairs, u, height, e1, e2, config)
+    kept = [m for m, p in enumerate(polygons) if p is not None]
     found = []
-    for a, b in pairs:
-        iface = _interface(all_frames, normals, offsets, keys, a, b, n_parts, config)
-        if iface is not None:
-            found.append(iface)
-    return _assemble(found, n_parts)
+    if kept:
+        kept_planes = _defining_planes(polygons, kept, normals, offsets, ranks, pairs, owner, axis, u, n_parts, config)
+        found = [(m, p) for m, p in zip(kept, kept_planes) if p is not None]
+    if not found:
+        return _assemble([], n_parts)
+    rows = np.array([m for m, _ in found])
+    planes = [p for _, p in found]
+    counts = [len(p) for p in planes]
+    positions = vertices_from_planes(normals, offsets, np.repeat(u[rows], counts, axis=0),
+                                     np.repeat(height[rows], counts), np.concatenate(planes))
+    positions = np.split(positions, np.cumsum(counts)[:-1])
+    other = np.where(owner == pairs[:, 0], pairs[:, 1], pairs[:, 0])
+    return _assemble([(int(pairs[m, 0]), int(pairs[m, 1]), int(owner[m]), int(other[m]), int(axis[m]),
+                       float(sign[m]), p, x) for (m, p), x in zip(found, positions)], n_parts)
 
 
-def _interface(frames, normals, offsets, keys, a, b, ground, config):
-    owner, axis, sign = _normal_axis(frames, keys, a, b, ground)
-    u = frames.axes[owner][:, axis]
-    lo, hi = projection_intervals(BoxFrames(*(f[[a, b]] for f in frames)), u)
-    height = (max(lo) + min(hi)) / 2
-    polygon = _section(frames, a, b, owner, axis, height, config.contact_tol)
-    if polygon is None:
-        return None
-    planes = _defining_planes(polygon, normals, offsets, keys, a, b, owner, axis, ground, config)
-    if planes is None:
-        return None
-    other = b if owner == a else a
-    positions = vertices_from_planes(normals, offsets, np.broadcast_to(u, (len(planes), 3)),
-                                     np.full(len(planes), height), planes)
-    return (a, b, owner, other, axis, sign, planes, positions)
+def _key_ranks(boxes: np.ndarray) -> np.ndarray:
+    """Rank of each box among all boxes by its parameters (rounded to 1e-9), the ground last:
+    the order-independent tie-breaker, (P + 1,) int."""
+    keys = [tuple(np.round(np.asarray(b, float), 9)) for b in np.asarray(boxes).reshape(-1, 12)]
+    ranks = np.empty(len(keys) + 1, np.int64)
+    ranks[sorted(range(len(keys)), key=lambda i: (keys[i], i))] = np.arange(len(keys))
+    ranks[-1] = len(keys)
+    return ranks
 
 
-def _normal_axis(frames, keys, a, b, ground):
-    """``(owner, axis, sign)`` of the least push-out face axis; sign orients it from a into b."""
-    if ground in (a, b):
-        return ground, 1, 1.0 if a == ground else -1.0
-    pair = np.array([a, b])
-    directions = np.concatenate([frames.axes[a].T, frames.axes[b].T])  # (6, 3): a's axes, b's axes
-    mid = frames.centers[pair] @ directions.T  # (2, 6)
-    radius = np.sum(frames.half_sizes[pair][:, None, :]
-                    * np.abs(np.einsum("pik,di->pdk", frames.axes[pair], directions)), axis=2)
-    lo, hi = mid - radius, mid + radius
-    push_plus, push_minus = hi[0] - lo[1], hi[1] - lo[0]  # move b along +u / -u
-    depth = np.minimum(push_plus, push_minus)
-    best = min(range(6), key=lambda d: (round(float(depth[d]), 12), keys[int(pair[d // 3])], d % 3))
-    return int(pair[best // 3]), best % 3, 1.0 if push_plus[best] <= push_minus[best] else -1.0
+def _intervals(frames: BoxFrames, box: np.ndarray, direction: np.ndarray):
+    """Projections ``(lo, hi)`` (M,) of boxes ``box`` (M,) on unit directions (M, 3)."""
+    mid = np.einsum("mi,mi->m", frames.centers[box], direction)
+    radius = np.sum(frames.half_sizes[box] * np.abs(np.einsum("mik,mi->mk", frames.axes[box], direction)), axis=1)
+    return mid - radius, mid + radius
 
 
-def _manifold_box(frames: BoxFrames, i: int, grow: float) -> manifold3d.Manifold:
-    cube = manifold3d.Manifold.cube(list(2 * frames.half_sizes[i] + grow), True)
-    transform = np.concatenate([frames.axes[i], frames.centers[i][:, None]], axis=1)
-    return cube.transform(transform)
+def _normal_axes(frames: BoxFrames, ranks: np.ndarray, pairs: np.ndarray, ground: int):
+    """``(owner, axis, sign)`` (M,) each: per pair the face axis of least push-out depth, ties
+    broken by depth rounded to 1e-12, then the boxes' rank, then the axis; sign orients the
+    normal from part_a into part_b (the way of the smaller push-out). A ground contact takes
+    the ground's +y."""
+    a, b = pairs[:, 0], pairs[:, 1]
+    directions = np.concatenate([frames.axes[a].transpose(0, 2, 1), frames.axes[b].transpose(0, 2, 1)], axis=1)  # (M, 6, 3)
+
+    def interval(box):
+        mid = np.einsum("mi,mdi->md", frames.centers[box], directions)
+        radius = np.einsum("mk,mdk->md", frames.half_sizes[box],
+                           np.abs(np.einsum("mik,mdi->mdk", frames.axes[box], directions)))
+        return mid - radius, mid + radius
+
+    (lo_a, hi_a), (lo_b, hi_b) = interval(a), interval(b)
+    push_plus, push_minus = hi_a - lo_b, hi_b - lo_a  # move b along +u / -u
+    depth = np.round(np.minimum(push_plus, push_minus), 12)
+    box_of = np.concatenate([np.repeat(a[:, None], 3, 1), np.repeat(b[:, None], 3, 1)], axis=1)  # (M, 6)
+    axis_of = np.tile([0, 1, 2, 0, 1, 2], (len(pairs), 1))
+    row = np.repeat(np.arange(len(pairs))[:, None], 6, 1)
+    order = np.lexsort((axis_of.ravel(), ranks[box_of].ravel(), depth.ravel(), row.ravel())).reshape(-1, 6)
+    best = order[:, 0] - 6 * np.arange(len(pairs))
+    m = np.arange(len(pairs))
+    owner, axis = box_of[m, best], axis_of[m, best]
+    # equal push-outs both ways (b centred in a along u): orient by the centres, then +u
+    plus, minus = np.round(push_plus[m, best], 12), np.round(push_minus[m, best], 12)
+    toward_b = np.round(np.einsum("mi,mi->m", frames.centers[b] - frames.centers[a], directions[m, best]), 12)
+    sign = np.where(plus < minus, 1.0, np.where(plus > minus, -1.0, np.where(toward_b < 0, -1.0, 1.0)))
+    is_ground = (a == ground) | (b == ground)
+    owner = np.where(is_ground, ground, owner)
+    axis = np.where(is_ground, 1, axis)
+    sign = np.where(is_ground, np.where(a == ground, 1.0, -1.0), sign)
+    return owner, axis, sign
 
 
-def _section(frames, a, b, owner, axis, height, grow):
-    """The cross-section polygon (k, 3) of the grown boxes' intersection at ``height`` along the
-    owner's axis, or None when it is empty or too small."""
-    volume = _manifold_box(frames, a, grow) ^ _manifold_box(frames, b, grow)
-    if volume.is_empty():
-        return None
-    basis = frames.axes[owner][:, [(axis + 1) % 3, (axis + 2) % 3, axis]]  # columns e1, e2, u
-    to_local = np.concatenate([basis.T, np.zeros((3, 1))], axis=1)
-    section = volume.transform(to_local).slice(height)
-    polygons = [p for p in section.to_polygons() if len(p) >= 3]
-    if not polygons:
-        return None
-    flat = max(polygons, key=_polygon_area)
-    if _polygon_area(flat) <= 0:
-        return None
-    return flat[:, 0:1] * basis[:, 0] + flat[:, 1:2] * basis[:, 1] + height * basis[:, 2]
+# the 12 edges of a box as pairs of corner indices (corners ordered as in boxes.corners)
+_BOX_EDGES = np.array([(i, i | bit) for i in range(8) for bit in (1, 2, 4) if not i & bit])
+
+
+def _box_sections_2d(frames: BoxFrames, box: np.ndarray, u, height, e1, e2, grow: float):
+    """Where the plane ``u·x = height`` cuts each box ``box`` (M,) grown by ``grow / 2`` a side:
+    the cut points of its edges in the plane's (e1, e2) coordinates, (M, 20, 2), and which of
+    them are real, (M, 20) bool (12 edge crossings, then 8 corners lying on the plane)."""
+    grown = BoxFrames(frames.centers[box], frames.half_sizes[box] + grow / 2, frames.axes[box])
+    points = corners(grown)  # (M, 8, 3)
+    side = np.einsum("mki,mi->mk", points, u) - height[:, None]  # (M, 8)
+    si, sj = side[:, _BOX_EDGES[:, 0]], side[:, _BOX_EDGES[:, 1]]
+    crossing = si * sj < 0
+    t = np.where(crossing, si / np.where(crossing, si - sj, 1.0), 0.0)
+    pi, pj = points[:, _BOX_EDGES[:, 0]], points[:, _BOX_EDGES[:, 1]]
+    cuts = np.concatenate([pi + t[..., None] * (pj - pi), points], axis=1)  # (M, 20, 3)
+    real = np.concatenate([crossing, side == 0], axis=1)
+    flat = np.stack([np.einsum("mki,mi->mk", cuts, e1), np.einsum("mki,mi->mk", cuts, e2)], axis=-1)
+    return flat, real
+
+
+def _sections(frames, pairs, u, height, e1, e2, config: ContactConfig):
+    """Per pair, the cross-section polygon (k, 3) of the two grown boxes' intersection by the
+    plane ``u·x = height``, or None when it is empty or below ``config.min_area``."""
+    cut_a, real_a = _box_sections_2d(frames, pairs[:, 0], u, height, e1, e2, config.contact_tol)
+    cut_b, real_b = _box_sections_2d(frames, pairs[:, 1], u, height, e1, e2, config.contact_tol)
+    out = []
+    for m in range(len(pairs)):
+        if real_a[m].sum() < 3 or real_b[m].sum() < 3:
+            out.append(None)
+            continue
+        section = (manifold3d.CrossSection.hull_points(cut_a[m][real_a[m]])
+                   ^ manifold3d.CrossSection.hull_points(cut_b[m][real_b[m]]))
+        polygons = [p for p in section.to_polygons() if len(p) >= 3]
+        flat = max(polygons, key=_polygon_area) if polygons else None
+        if flat is None or _polygon_area(flat) <= max(config.min_area, 0.0):
+            out.append(None)
+            continue
+        out.append(flat[:, 0:1] * e1[m] + flat[:, 1:2] * e2[m] + height[m] * u[m])
+    return out
 
 
 def _polygon_area(points_2d: np.ndarray) -> float:
@@ -173,37 +235,44 @@ def _polygon_area(points_2d: np.ndarray) -> float:
     return 0.5 * abs(float(x[:-1] @ y[1:] - y[:-1] @ x[1:] + x[-1] * y[0] - y[-1] * x[0]))
 
 
-def _defining_planes(polygon, normals, offsets, keys, a, b, owner, axis, ground, config):
-    """Two (box, face) planes for each polygon corner, (k, 2, 2) int, ordered around the polygon;
-    corners on fewer than two faces (collinear points of the slice) are dropped."""
-    u = normals[owner, 2 * axis + 1]
-    candidates = [(box, face) for box in (a, b) if box != ground for face in range(6)
-                  if not (box == owner and face // 2 == axis)]
-    candidates.sort(key=lambda bf: (keys[bf[0]], bf[1]))
-    index = np.array(candidates)
-    plane_n, plane_d = normals[index[:, 0], index[:, 1]], offsets[index[:, 0], index[:, 1]]
-    on_plane = np.abs(polygon @ plane_n.T - plane_d) < config.plane_tol * (1 + np.abs(plane_d))  # (k, C)
-    # |det [u; n_i; n_j]| for every candidate pair: how well the three planes fix a point
-    conditioning = np.abs(np.cross(plane_n[:, None, :], plane_n[None, :, :]) @ u)  # (C, C)
-    rows = []
-    for point_on in on_plane:
-        on = np.flatnonzero(point_on)
-        best = None
-        for i in range(len(on)):
-            for j in range(i + 1, len(on)):
-                det = conditioning[on[i], on[j]]
-                if det > 1e-6 and (best is None or det > best[0] + 1e-12):
-                    best = (det, on[i], on[j])
-        if best is not None:
-            rows.append((candidates[best[1]], candidates[best[2]]))
-    # one row per distinct corner, in polygon order
-    unique = []
-    for row in rows:
-        if row not in unique and (row[1], row[0]) not in unique:
-            unique.append(row)
-    if len(unique) < 3:
-        return None
-    return np.array(unique, dtype=np.int64)
+def _defining_planes(polygons, kept, normals, offsets, ranks, pairs, owner, axis, u, ground, config):
+    """For each kept pair's polygon, two (box, face) planes per corner, (k, 2, 2) int, ordered
+    around the polygon (None for a pair left with fewer than 3 corners). Corners on fewer than two
+    candidate faces (collinear points of the slice) are dropped. Of the planes a corner lies on,
+    the pair that fixes it best with the section plane (largest |det [u; n_i; n_j]|; the first in
+    (rank of box, face) order within 1e-12) is kept. Vectorised over pairs and corners."""
+    kept = np.asarray(kept)
+    n_kept, n_corners = len(kept), max(len(polygons[m]) for m in kept)
+    corner = np.zeros((n_kept, n_corners, 3))
+    corner_real = np.zeros((n_kept, n_corners), bool)
+    for row, m in enumerate(kept):
+        corner[row, :len(polygons[m])] = polygons[m]
+        corner_real[row, :len(polygons[m])] = True
+    a, b = pairs[kept, 0], pairs[kept, 1]
+    a_first = ranks[a] < ranks[b]
+    first, second = np.where(a_first, a, b), np.where(a_first, b, a)
+    box = np.concatenate([np.repeat(first[:, None], 6, 1), np.repeat(second[:, None], 6, 1)], axis=1)  # (n, 12)
+    face = np.tile(np.r_[0:6, 0:6], (n_kept, 1))
+    candidate = (box != ground) & ~((box == owner[kept, None]) & (face // 2 == axis[kept, None]))
+    plane_n, plane_d = normals[box, face], offsets[box, face]  # (n, 12, 3), (n, 12)
+    distance = np.abs(np.einsum("nki,nci->nkc", corner, plane_n) - plane_d[:, None, :])
+    on_plane = (distance < config.plane_tol * (1 + np.abs(plane_d[:, None, :]))) & candidate[:, None, :]
+    conditioning = np.abs(np.einsum("ncdi,ni->ncd", np.cross(plane_n[:, :, None, :], plane_n[:, None, :, :]), u[kept]))
+    conditioning = np.triu(conditioning, k=1)[:, None]  # (n, 1, 12, 12), i < j
+    usable = on_plane[:, :, :, None] & on_plane[:, :, None, :] & (conditioning > 1e-6)
+    score = np.where(usable, conditioning, -1.0).reshape(n_kept, n_corners, -1)
+    best = score.max(axis=2)
+    choice = np.argmax(score >= best[..., None] - 1e-12, axis=2)  # (n, K): i * 12 + j
+    fixed = corner_real & (best > 0)
+    # one row per distinct corner, in polygon order: drop a choice made at an earlier corner
+    same = (choice[:, :, None] == choice[:, None, :]) & fixed[:, None, :] & np.tri(n_corners, k=-1, dtype=bool)
+    fixed &= ~same.any(axis=2)
+    row, k = np.nonzero(fixed)  # row-major: polygon order within each pair
+    i, j = choice[row, k] // 12, choice[row, k] % 12
+    planes = np.stack([np.stack([box[row, i], face[row, i]], 1), np.stack([box[row, j], face[row, j]], 1)],
+                      axis=1).astype(np.int64)  # (total, 2, 2)
+    counts = fixed.sum(axis=1)
+    return [p if len(p) >= 3 else None for p in np.split(planes, np.cumsum(counts)[:-1])]
 
 
 def vertices_from_planes(normals: np.ndarray, offsets: np.ndarray, section_normal: np.ndarray,
