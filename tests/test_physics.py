@@ -273,3 +273,30 @@ def test_hessian_adjoint_matches_optimistix_implicit_adjoint(chair_boxes):
     g_optx = jax.grad(moi)(b, "optimistix")
     assert float(jnp.abs(g_ours).max()) > 1e-6
     np.testing.assert_allclose(g_ours, g_optx, rtol=1e-6, atol=1e-9 * float(jnp.abs(g_ours).max()))
+
+
+def test_batched_solve_gives_every_shape_its_own_solution_and_gradient(chair_boxes):
+    """solve_dual_batch's passes (here 2 Newton steps for all, then 3 more for one straggler at
+    a time) reach the same MOI and gradient as solving each shape alone."""
+    from jaxstruct.physics.moi import batch_physics
+    from jaxstruct.physics.solver import BatchSchedule
+
+    shapes = [chair_boxes, short_leg(chair_boxes), short_leg(chair_boxes, 0.08), slab_on_legs(), overhang(0.7)]
+    boxes, structure = stack_padded(shapes, [compute_interfaces(b, CONFIG.contact) for b in shapes],
+                                    bucket_for(8, 64))
+    schedule = BatchSchedule(first_steps=2, straggler_rows=1, more_steps=3)
+
+    def moi_sum(fn):
+        return lambda x: jnp.sum(fn(x).moi)
+
+    alone = jax.vmap(lambda b, s: shape_physics(b, s, CONFIG))
+    batched = lambda b: batch_physics(b, structure, CONFIG, schedule)  # noqa: E731
+    ref, out = alone(boxes, structure), batched(boxes)
+    assert np.all(np.asarray(out.status) == 0) and np.all(np.asarray(ref.status) == 0)
+    assert int(np.asarray(ref.num_steps).max()) > 5  # the passes were needed
+    np.testing.assert_allclose(out.moi, ref.moi, rtol=1e-9, atol=1e-15)
+    assert float(np.max(out.moi)) > 1e-5
+    g_ref = jax.grad(moi_sum(lambda b: alone(b, structure)))(boxes)
+    g_out = jax.grad(moi_sum(batched))(boxes)
+    # both stop within the solver's tolerance, by different paths: gradients agree to 1e-6 of their scale
+    np.testing.assert_allclose(g_out, g_ref, rtol=1e-6, atol=1e-6 * float(jnp.abs(g_ref).max()))

@@ -13,8 +13,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxstruct.geometry.interfaces import ContactConfig
-from jaxstruct.physics.solver import (DualProblem, Relaxation, primal_from_dual, pyramid_generators,
-                                      dual_objective, solve_dual)
+from jaxstruct.physics.solver import (BatchSchedule, DualProblem, Relaxation, dual_objective, primal_from_dual,
+                                      pyramid_generators, solve_dual, solve_dual_batch)
 from jaxstruct.physics.system import ContactStructure, ForceSystem, force_system
 
 
@@ -93,9 +93,26 @@ def hover_penalty(centroids: jnp.ndarray, part_mask: jnp.ndarray, grounded: jnp.
 def shape_physics(boxes: jnp.ndarray, structure: ContactStructure,
                   config: PhysicsConfig = PhysicsConfig()) -> PhysicsResult:
     """MOI, Hover Penalty and the force solution of one shape: boxes (P, 12) → PhysicsResult."""
-    system = force_system(boxes, structure, config.contact)
-    problem, weight, _ = dual_problem(system, config.relax)
-    solution = solve_dual(problem, config.relax)
+    problem, weight = _problem(boxes, structure, config)
+    return _result(boxes, structure, problem, weight, solve_dual(problem, config.relax), config)
+
+
+def batch_physics(boxes: jnp.ndarray, structure: ContactStructure, config: PhysicsConfig = PhysicsConfig(),
+                  schedule: BatchSchedule = BatchSchedule()) -> PhysicsResult:
+    """``vmap(shape_physics)`` over R shapes (boxes (R, P, 12), a leading R axis on the
+    structure) with the batched solve, which spares the batch its slowest shape's steps
+    (``solver.BatchSchedule``); the same values and gradients where every shape converges."""
+    problem, weight = jax.vmap(lambda b, s: _problem(b, s, config))(boxes, structure)
+    solution = solve_dual_batch(problem, config.relax, schedule)
+    return jax.vmap(lambda b, s, p, w, sol: _result(b, s, p, w, sol, config))(boxes, structure, problem, weight, solution)
+
+
+def _problem(boxes, structure, config):
+    problem, weight, _ = dual_problem(force_system(boxes, structure, config.contact), config.relax)
+    return problem, weight
+
+
+def _result(boxes, structure, problem, weight, solution, config) -> PhysicsResult:
     lam = solution.multipliers
     x = primal_from_dual(lam, problem) * weight  # back to force units
     tension = x[:, 4]

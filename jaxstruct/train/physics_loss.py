@@ -45,7 +45,7 @@ from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch, TeacherForced
-from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, shape_physics
+from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics
 from jaxstruct.physics.system import ContactStructure, empty_structure, pad_structure
 
 DECODINGS = ("teacher_forced", "prior", "both")
@@ -185,8 +185,7 @@ def contact_structures_callback(leaves: LeafBoxes, settings: PhysicsLossSettings
 
 def physics_results(leaves: LeafBoxes, structure: ContactStructure, config: PhysicsConfig) -> PhysicsResult:
     """MOI, Hover Penalty and forces of R shapes in float64 (a leading R axis)."""
-    boxes = leaves.boxes.astype(jnp.float64)
-    return jax.vmap(lambda b, s: shape_physics(b, s, config))(boxes, structure)
+    return batch_physics(leaves.boxes.astype(jnp.float64), structure, config)
 
 
 def _mean(values: jax.Array, include: jax.Array) -> jax.Array:
