@@ -126,3 +126,23 @@ def test_interface_polygons_equal_the_section_of_the_3d_boolean_intersection():
             assert gaps.max() < 1e-7
             checked += 1
     assert checked >= 20
+
+
+def test_batched_interfaces_equal_one_shape_at_a_time():
+    from jaxstruct.data.synth import generate_chair
+    from jaxstruct.geometry.interfaces import compute_interfaces_batch
+    from jaxstruct.shape import leaf_boxes
+
+    rng = np.random.default_rng(3)
+    x, y = rot_z(0.3)
+    shapes = [leaf_boxes(generate_chair(rng)) for _ in range(5)]
+    shapes.insert(2, np.stack([make_box((0, 0.5, 0), (1, 1, 1), x, y)]))  # one tilted part
+    shapes.insert(4, np.zeros((0, 12)))  # a shape with no part
+    batch = compute_interfaces_batch(shapes)
+    assert len(batch) == len(shapes)
+    for boxes, together in zip(shapes, batch):
+        alone = compute_interfaces(boxes)
+        assert together.n_parts == len(boxes)
+        for name in together._fields:
+            np.testing.assert_array_equal(getattr(together, name), getattr(alone, name), err_msg=name)
+    assert sum(b.n_interfaces for b in batch) > 20 and batch[2].n_interfaces == 1  # the tilted block on the ground

@@ -161,8 +161,10 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     physics sees chair-like boxes, not the random network's pile; both physics steps (host
     callback, host pre-pass) start from that state. The split of the extra time is measured
     apart on the leaves of the timed state: ``interfaces_s`` (host), ``solve_s`` (the batched
-    MOI solve), ``gradient_s`` (its backward pass), ``other_s`` (the rest: decoding the prior
-    samples and its backward pass, plumbing).
+    MOI solve), ``gradient_s`` (its backward pass); ``callback_s`` is what the host call costs
+    the step beyond the interfaces (the step with the callback over the step given the same
+    interfaces as inputs), ``other_s`` the rest of the step given the interfaces (decoding the
+    prior samples and its backward pass, the physics' share of the model's backward pass).
     """
     import jax
     import numpy as np
@@ -199,6 +201,7 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     interfaces_s = _mean_time(lambda: pl.host_contact_structures(host.boxes, host.mask, host.scored,
                                                                  settings.max_vertices), steps)
     inputs = pl.prepass_inputs(leaves, settings)
+    _, _, _, given_step_s = _timed(lambda st, b: with_callback(st, b, inputs), state, batch, steps)
     solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp[0], settings.physics))
     solve_s = _mean_time(lambda: solve(leaves, inputs), steps)
     value_and_grad = jax.jit(jax.value_and_grad(
@@ -222,7 +225,8 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
         "step_s": base_step_s, "physics_step_s": callback_step_s, "prepass_step_s": prepass_step_s,
         "overhead": callback_step_s / base_step_s, "overhead_prepass": prepass_step_s / base_step_s,
         "extra_s": extra_s, "interfaces_s": interfaces_s, "solve_s": solve_s, "gradient_s": gradient_s,
-        "other_s": extra_s - interfaces_s - solve_s - gradient_s,
+        "given_interfaces_step_s": given_step_s, "callback_s": callback_step_s - given_step_s - interfaces_s,
+        "other_s": given_step_s - base_step_s - solve_s - gradient_s,
         "compile_s": {"baseline": baseline_compile_s, "callback": callback_compile_s, "prepass": prepass_compile_s},
         "target_overhead": TARGET_PHYSICS_OVERHEAD,
         "meets_target": callback_step_s / base_step_s <= TARGET_PHYSICS_OVERHEAD,
@@ -242,8 +246,10 @@ def _print_physics(r: dict) -> None:
     print(f"  overhead     {r['overhead']:.2f}x (callback), {r['overhead_prepass']:.2f}x (pre-pass); "
           f"goal <= {r['target_overhead']}x: {'met' if r['meets_target'] else 'not met'}")
     print(f"  extra time   {r['extra_s'] * 1e3:.0f} ms = interfaces {r['interfaces_s'] * 1e3:.0f} ms + solve "
-          f"{r['solve_s'] * 1e3:.0f} ms + gradient {r['gradient_s'] * 1e3:.0f} ms + other {r['other_s'] * 1e3:.0f} ms "
-          f"(measured apart)")
+          f"{r['solve_s'] * 1e3:.0f} ms + gradient {r['gradient_s'] * 1e3:.0f} ms (each measured apart) + "
+          f"callback {r['callback_s'] * 1e3:.0f} ms + other {r['other_s'] * 1e3:.0f} ms")
+    print(f"               (callback: the step with the host call over the step given the same interfaces, "
+          f"less the interfaces; other: the rest of the step given the interfaces)")
 
 
 def run(args) -> int:

@@ -70,14 +70,18 @@ def candidate_pairs(frames: BoxFrames, tol: float) -> np.ndarray:
 
     An axis-aligned broad phase, then the 15-axis separating-axis test on what is left.
     """
-    n = len(frames.centers)
+    pairs = broad_phase_pairs(frames, tol)
+    if len(pairs) == 0:
+        return pairs
+    return pairs[separating_gap(frames, pairs[:, 0], pairs[:, 1]) <= tol]
+
+
+def broad_phase_pairs(frames: BoxFrames, tol: float) -> np.ndarray:
+    """Pairs ``(i, j)``, i < j, whose axis-aligned bounds are within ``tol``: shape (M, 2)."""
     lo, hi = aabb(frames)
-    i, j = np.triu_indices(n, k=1)
+    i, j = np.triu_indices(len(frames.centers), k=1)
     overlap = np.all((lo[i] <= hi[j] + tol) & (lo[j] <= hi[i] + tol), axis=1)
-    i, j = i[overlap], j[overlap]
-    if len(i) == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    return np.stack([i, j], axis=1)[separating_gap(frames, i, j) <= tol]
+    return np.stack([i[overlap], j[overlap]], axis=1).astype(np.int64)
 
 
 def separating_gap(frames: BoxFrames, i: np.ndarray, j: np.ndarray) -> np.ndarray:

@@ -20,13 +20,13 @@ The rule, deterministic and independent of part order:
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import manifold3d
 import numpy as np
 
-from jaxstruct.geometry.boxes import (BoxFrames, box_frames, candidate_pairs, corners, face_planes,
-                                      projection_intervals)
+from jaxstruct.geometry.boxes import BoxFrames, aabb, box_frames, corners, face_planes, separating_gap
 
 
 class ContactConfig(NamedTuple):
@@ -91,59 +91,160 @@ def with_ground(frames: BoxFrames, config: ContactConfig) -> BoxFrames:
 
 
 def compute_interfaces(boxes: np.ndarray, config: ContactConfig = ContactConfig()) -> Interfaces:
-    """Interfaces of leaf boxes (P, 12); see the module docstring for the rule.
+    """Interfaces of leaf boxes (P, 12); see the module docstring for the rule."""
+    return compute_interfaces_batch([boxes], config)[0]
 
-    Everything but the polygon clipping is vectorised over all candidate pairs at once; the
-    clipping is manifold3d's (the cross-section of each grown box by the pair's section plane,
-    then their Boolean intersection: the section of the two boxes' intersection volume).
+
+def compute_interfaces_batch(boxes_list: list[np.ndarray], config: ContactConfig = ContactConfig()) -> list[Interfaces]:
+    """``compute_interfaces`` of many shapes (each leaf boxes (P_i, 12)) at once.
+
+    Everything but the polygon clipping is vectorised over the candidate pairs of all shapes
+    together; the clipping is manifold3d's, pair by pair (the cross-section of each grown box
+    by the pair's section plane, then their Boolean intersection: the section of the two
+    boxes' intersection volume).
     """
-    frames = box_frames(boxes)
-    n_parts = len(frames.centers)
-    all_frames = with_ground(frames, config)
-    ranks = _key_ranks(boxes)
-    normals, offsets = face_planes(all_frames, config.contact_tol / 2)
+    shapes = [np.asarray(b, dtype=np.float64).reshape(-1, 12) for b in boxes_list]
+    layout = _BatchLayout.of([len(b) for b in shapes])
+    parts = np.concatenate(shapes) if shapes else np.zeros((0, 12))
+    part_frames = box_frames(parts)
+    lowest = corners(part_frames)[..., 1].min(axis=1)  # (N,) each part's lowest point
+    frames = _with_grounds(part_frames, lowest, layout, config)
+    ranks = _key_ranks(parts, layout)
+    is_ground = np.zeros(layout.n_boxes, bool)
+    is_ground[layout.ground] = True
+    pairs = _candidate_pairs(part_frames, lowest, layout, config)
+    shape_of = np.searchsorted(layout.base, pairs[:, 1], side="right") - 1
+    base = layout.base
+    sizes = layout.sizes
+    found: list[list] = [[] for _ in shapes]
+    for m, owner, other, axis, sign, planes, positions in _pair_interfaces(frames, ranks, is_ground, pairs, config):
+        g = base[shape_of[m]]
+        local_planes = planes.copy()
+        local_planes[..., 0] -= g
+        found[shape_of[m]].append((int(pairs[m, 0] - g), int(pairs[m, 1] - g), int(owner - g), int(other - g),
+                                   int(axis), float(sign), local_planes, positions))
+    return [_assemble(rows, int(n)) for rows, n in zip(found, sizes)]
 
-    lowest = corners(frames)[..., 1].min(axis=1)
-    on_ground = np.flatnonzero(lowest < lowest.min() + config.ground_tol)
-    pairs = np.concatenate([candidate_pairs(frames, config.contact_tol).reshape(-1, 2),
-                            np.stack([np.full(len(on_ground), n_parts), on_ground], axis=1)]).astype(np.int64)
+
+class _BatchLayout(NamedTuple):
+    """Where each shape's boxes sit among all shapes' boxes: shape s has its P_s parts at global
+    indices base[s] .. base[s] + P_s - 1 and its ground at base[s] + P_s (the local layout,
+    ground = P, shifted)."""
+
+    sizes: np.ndarray  # (S,) parts per shape
+    base: np.ndarray  # (S,) global index of each shape's first box
+    starts: np.ndarray  # (S,) index of each shape's first part among the parts alone
+    shape_id: np.ndarray  # (N,) the shape of each part
+    part_index: np.ndarray  # (N,) global index of each part
+
+    @classmethod
+    def of(cls, sizes) -> "_BatchLayout":
+        sizes = np.asarray(sizes, np.int64).reshape(-1)
+        base = np.concatenate([[0], np.cumsum(sizes + 1)[:-1]]).astype(np.int64)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        shape_id = np.repeat(np.arange(len(sizes)), sizes)
+        part_index = base[shape_id] + np.arange(int(sizes.sum())) - starts[shape_id]
+        return cls(sizes, base, starts, shape_id, part_index)
+
+    @property
+    def ground(self) -> np.ndarray:
+        return self.base + self.sizes
+
+    @property
+    def n_boxes(self) -> int:
+        return int(self.sizes.sum()) + len(self.sizes)
+
+
+def _per_shape(reduce, values: np.ndarray, layout: _BatchLayout, empty: float) -> np.ndarray:
+    """``reduce.reduceat`` of per-part values over each shape's parts (``empty`` for no part)."""
+    out = np.full((len(layout.sizes),) + values.shape[1:], empty, dtype=float)
+    some = layout.sizes > 0
+    if some.any():
+        out[some] = reduce.reduceat(values, layout.starts[some], axis=0)
+    return out
+
+
+def _with_grounds(parts: BoxFrames, lowest: np.ndarray, layout: _BatchLayout, config: ContactConfig) -> BoxFrames:
+    """All shapes' frames in the global layout, each shape's ground box after its parts
+    (``with_ground`` of every shape at once)."""
+    g = config.ground_extent
+    mean = _per_shape(np.add, parts.centers, layout, 0.0) / np.maximum(layout.sizes, 1)[:, None]
+    top = _per_shape(np.minimum, lowest, layout, 0.0) + config.ground_tol - config.contact_tol
+    centers = np.empty((layout.n_boxes, 3))
+    half_sizes = np.full((layout.n_boxes, 3), g)
+    axes = np.tile(np.eye(3), (layout.n_boxes, 1, 1))
+    centers[layout.part_index], half_sizes[layout.part_index], axes[layout.part_index] = parts
+    centers[layout.ground] = np.stack([mean[:, 0], top - g, mean[:, 2]], axis=1)
+    return BoxFrames(centers, half_sizes, axes)
+
+
+def _key_ranks(parts: np.ndarray, layout: _BatchLayout) -> np.ndarray:
+    """Global index of each box in its shape's order by box parameters (rounded to 1e-9, then
+    the part index), the ground last: the order-independent tie-breaker, (all boxes,) int."""
+    keys = np.round(parts, 9)
+    n = len(parts)
+    order = np.lexsort((np.arange(n),) + tuple(keys[:, k] for k in range(11, -1, -1)) + (layout.shape_id,))
+    ranks = np.empty(layout.n_boxes, np.int64)
+    ranks[layout.part_index[order]] = layout.base[layout.shape_id[order]] + np.arange(n) - layout.starts[layout.shape_id[order]]
+    ranks[layout.ground] = layout.ground
+    return ranks
+
+
+def _candidate_pairs(parts: BoxFrames, lowest: np.ndarray, layout: _BatchLayout, config: ContactConfig) -> np.ndarray:
+    """Candidate pairs of all shapes in global indices, (M, 2), shape by shape: the part pairs
+    of each shape whose bounds come within contact_tol and that pass the separating-axis test
+    (both over all shapes at once), then its parts that rest on its ground."""
+    within = [_upper_pairs(int(n)) + start for n, start in zip(layout.sizes, layout.starts)]
+    i, j = np.concatenate(within).T if within else (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    lo, hi = aabb(parts)
+    tol = config.contact_tol
+    near = np.all((lo[i] <= hi[j] + tol) & (lo[j] <= hi[i] + tol), axis=1)
+    i, j = i[near], j[near]
+    touching = separating_gap(parts, i, j) <= tol if len(i) else np.zeros(0, bool)
+    part_pairs = np.stack([layout.part_index[i[touching]], layout.part_index[j[touching]]], axis=1)
+    shape_lowest = _per_shape(np.minimum, lowest, layout, 0.0)
+    resting = np.flatnonzero(lowest < shape_lowest[layout.shape_id] + config.ground_tol)
+    ground_pairs = np.stack([layout.ground[layout.shape_id[resting]], layout.part_index[resting]], axis=1)
+    found = np.concatenate([part_pairs, ground_pairs]).astype(np.int64)
+    return found[np.lexsort((found[:, 1], found[:, 0]))]
+
+
+@functools.lru_cache(maxsize=128)
+def _upper_pairs(n: int) -> np.ndarray:
+    return np.stack(np.triu_indices(n, k=1), axis=1).astype(np.int64)
+
+
+def _pair_interfaces(frames, ranks, is_ground, pairs, config):
+    """For each candidate pair (global box indices) that touches: ``(pair row, owner, other,
+    axis, sign, planes (k, 2, 2), vertex positions (k, 3))``."""
     if len(pairs) == 0:
-        return _assemble([], n_parts)
-    owner, axis, sign = _normal_axes(all_frames, ranks, pairs, n_parts)
-    u = all_frames.axes[owner, :, axis]  # (M, 3)
-    lo_a, hi_a = _intervals(all_frames, pairs[:, 0], u)
-    lo_b, hi_b = _intervals(all_frames, pairs[:, 1], u)
+        return []
+    normals, offsets = face_planes(frames, config.contact_tol / 2)
+    owner, axis, sign = _normal_axes(frames, ranks, pairs, is_ground)
+    u = frames.axes[owner, :, axis]  # (M, 3)
+    lo_a, hi_a = _intervals(frames, pairs[:, 0], u)
+    lo_b, hi_b = _intervals(frames, pairs[:, 1], u)
     height = (np.maximum(lo_a, lo_b) + np.minimum(hi_a, hi_b)) / 2
-    e1 = all_frames.axes[owner, :, (axis + 1) % 3]
-    e2 = all_frames.axes[owner, :, (axis + 2) % 3]
-
-    polygons = _sections(all_frames, pairs, u, height, e1, e2, config)
-    kept = [m for m, p in enumerate(polygons) if p is not None]
-    found = []
-    if kept:
-        kept_planes = _defining_planes(polygons, kept, normals, offsets, ranks, pairs, owner, axis, u, n_parts, config)
-        found = [(m, p) for m, p in zip(kept, kept_planes) if p is not None]
-    if not found:
-        return _assemble([], n_parts)
-    rows = np.array([m for m, _ in found])
-    planes = [p for _, p in found]
+    e1 = frames.axes[owner, :, (axis + 1) % 3]
+    e2 = frames.axes[owner, :, (axis + 2) % 3]
+    sections = _sections(frames, pairs, u, height, e1, e2, config)
+    if not sections:
+        return []
+    kept = np.array([m for m, _ in sections])
+    flat = [p for _, p in sections]
+    planes = _defining_planes(flat, kept, normals, offsets, ranks, pairs, owner, axis, (u, e1, e2, height),
+                              is_ground, config)
+    touching = [(m, p) for m, p in zip(kept, planes) if p is not None]
+    if not touching:
+        return []
+    kept, planes = zip(*touching)
+    rows = np.array(kept)
     counts = [len(p) for p in planes]
     positions = vertices_from_planes(normals, offsets, np.repeat(u[rows], counts, axis=0),
                                      np.repeat(height[rows], counts), np.concatenate(planes))
-    positions = np.split(positions, np.cumsum(counts)[:-1])
     other = np.where(owner == pairs[:, 0], pairs[:, 1], pairs[:, 0])
-    return _assemble([(int(pairs[m, 0]), int(pairs[m, 1]), int(owner[m]), int(other[m]), int(axis[m]),
-                       float(sign[m]), p, x) for (m, p), x in zip(found, positions)], n_parts)
-
-
-def _key_ranks(boxes: np.ndarray) -> np.ndarray:
-    """Rank of each box among all boxes by its parameters (rounded to 1e-9), the ground last:
-    the order-independent tie-breaker, (P + 1,) int."""
-    keys = [tuple(np.round(np.asarray(b, float), 9)) for b in np.asarray(boxes).reshape(-1, 12)]
-    ranks = np.empty(len(keys) + 1, np.int64)
-    ranks[sorted(range(len(keys)), key=lambda i: (keys[i], i))] = np.arange(len(keys))
-    ranks[-1] = len(keys)
-    return ranks
+    return [(m, owner[m], other[m], axis[m], sign[m], p, x)
+            for m, p, x in zip(kept, planes, np.split(positions, np.cumsum(counts)[:-1]))]
 
 
 def _intervals(frames: BoxFrames, box: np.ndarray, direction: np.ndarray):
@@ -153,7 +254,7 @@ def _intervals(frames: BoxFrames, box: np.ndarray, direction: np.ndarray):
     return mid - radius, mid + radius
 
 
-def _normal_axes(frames: BoxFrames, ranks: np.ndarray, pairs: np.ndarray, ground: int):
+def _normal_axes(frames: BoxFrames, ranks: np.ndarray, pairs: np.ndarray, is_ground: np.ndarray):
     """``(owner, axis, sign)`` (M,) each: per pair the face axis of least push-out depth, ties
     broken by depth rounded to 1e-12, then the boxes' rank, then the axis; sign orients the
     normal from part_a into part_b (the way of the smaller push-out). A ground contact takes
@@ -181,10 +282,10 @@ def _normal_axes(frames: BoxFrames, ranks: np.ndarray, pairs: np.ndarray, ground
     plus, minus = np.round(push_plus[m, best], 12), np.round(push_minus[m, best], 12)
     toward_b = np.round(np.einsum("mi,mi->m", frames.centers[b] - frames.centers[a], directions[m, best]), 12)
     sign = np.where(plus < minus, 1.0, np.where(plus > minus, -1.0, np.where(toward_b < 0, -1.0, 1.0)))
-    is_ground = (a == ground) | (b == ground)
-    owner = np.where(is_ground, ground, owner)
-    axis = np.where(is_ground, 1, axis)
-    sign = np.where(is_ground, np.where(a == ground, 1.0, -1.0), sign)
+    with_ground = is_ground[a] | is_ground[b]
+    owner = np.where(is_ground[a], a, np.where(is_ground[b], b, owner))
+    axis = np.where(with_ground, 1, axis)
+    sign = np.where(with_ground, np.where(is_ground[a], 1.0, -1.0), sign)
     return owner, axis, sign
 
 
@@ -206,27 +307,24 @@ def _box_sections_2d(frames: BoxFrames, box: np.ndarray, u, height, e1, e2, grow
     cuts = np.concatenate([pi + t[..., None] * (pj - pi), points], axis=1)  # (M, 20, 3)
     real = np.concatenate([crossing, side == 0], axis=1)
     flat = np.stack([np.einsum("mki,mi->mk", cuts, e1), np.einsum("mki,mi->mk", cuts, e2)], axis=-1)
-    return flat, real
+    # the points that are not real repeat a real one: the convex hull stays the same
+    first = flat[np.arange(len(box)), np.argmax(real, axis=1)]
+    return np.where(real[..., None], flat, first[:, None, :]), real.sum(axis=1)
 
 
 def _sections(frames, pairs, u, height, e1, e2, config: ContactConfig):
-    """Per pair, the cross-section polygon (k, 3) of the two grown boxes' intersection by the
-    plane ``u·x = height``, or None when it is empty or below ``config.min_area``."""
-    cut_a, real_a = _box_sections_2d(frames, pairs[:, 0], u, height, e1, e2, config.contact_tol)
-    cut_b, real_b = _box_sections_2d(frames, pairs[:, 1], u, height, e1, e2, config.contact_tol)
+    """Per pair, the cross-section polygon (k, 2) of the two grown boxes' intersection by the
+    plane ``u·x = height``, in the plane's (e1, e2) coordinates, or None when it is empty or
+    below ``config.min_area``."""
+    cut_a, count_a = _box_sections_2d(frames, pairs[:, 0], u, height, e1, e2, config.contact_tol)
+    cut_b, count_b = _box_sections_2d(frames, pairs[:, 1], u, height, e1, e2, config.contact_tol)
+    hull = manifold3d.CrossSection.hull_points
     out = []
-    for m in range(len(pairs)):
-        if real_a[m].sum() < 3 or real_b[m].sum() < 3:
-            out.append(None)
-            continue
-        section = (manifold3d.CrossSection.hull_points(cut_a[m][real_a[m]])
-                   ^ manifold3d.CrossSection.hull_points(cut_b[m][real_b[m]]))
-        polygons = [p for p in section.to_polygons() if len(p) >= 3]
-        flat = max(polygons, key=_polygon_area) if polygons else None
-        if flat is None or _polygon_area(flat) <= max(config.min_area, 0.0):
-            out.append(None)
-            continue
-        out.append(flat[:, 0:1] * e1[m] + flat[:, 1:2] * e2[m] + height[m] * u[m])
+    for m in np.flatnonzero((count_a >= 3) & (count_b >= 3)):
+        section = hull(cut_a[m]) ^ hull(cut_b[m])
+        if section.area() > max(config.min_area, 0.0):
+            polygons = section.to_polygons()  # one convex polygon: both sections are convex
+            out.append((int(m), polygons[0] if len(polygons) == 1 else max(polygons, key=_polygon_area)))
     return out
 
 
@@ -235,29 +333,31 @@ def _polygon_area(points_2d: np.ndarray) -> float:
     return 0.5 * abs(float(x[:-1] @ y[1:] - y[:-1] @ x[1:] + x[-1] * y[0] - y[-1] * x[0]))
 
 
-def _defining_planes(polygons, kept, normals, offsets, ranks, pairs, owner, axis, u, ground, config):
-    """For each kept pair's polygon, two (box, face) planes per corner, (k, 2, 2) int, ordered
-    around the polygon (None for a pair left with fewer than 3 corners). Corners on fewer than two
-    candidate faces (collinear points of the slice) are dropped. Of the planes a corner lies on,
-    the pair that fixes it best with the section plane (largest |det [u; n_i; n_j]|; the first in
-    (rank of box, face) order within 1e-12) is kept. Vectorised over pairs and corners."""
-    kept = np.asarray(kept)
-    n_kept, n_corners = len(kept), max(len(polygons[m]) for m in kept)
-    corner = np.zeros((n_kept, n_corners, 3))
+def _defining_planes(polygons, kept, normals, offsets, ranks, pairs, owner, axis, plane, is_ground, config):
+    """For each kept pair's polygon (k, 2) in its section plane ``plane`` = (u, e1, e2, height),
+    two (box, face) planes per corner, (k, 2, 2) int, ordered around the polygon (None for a
+    pair left with fewer than 3 corners). Corners on fewer than two candidate faces (collinear
+    points of the slice) are dropped. Of the planes a corner lies on, the pair that fixes it best
+    with the section plane (largest |det [u; n_i; n_j]|; the first in (rank of box, face) order
+    within 1e-12) is kept. Vectorised over pairs and corners."""
+    n_kept, n_corners = len(kept), max(len(p) for p in polygons)
+    flat = np.zeros((n_kept, n_corners, 2))
     corner_real = np.zeros((n_kept, n_corners), bool)
-    for row, m in enumerate(kept):
-        corner[row, :len(polygons[m])] = polygons[m]
-        corner_real[row, :len(polygons[m])] = True
+    for row, p in enumerate(polygons):
+        flat[row, :len(p)] = p
+        corner_real[row, :len(p)] = True
+    u, e1, e2, height = (x[kept] for x in plane)
+    corner = flat[..., 0:1] * e1[:, None] + flat[..., 1:2] * e2[:, None] + (height[:, None] * u)[:, None]
     a, b = pairs[kept, 0], pairs[kept, 1]
     a_first = ranks[a] < ranks[b]
     first, second = np.where(a_first, a, b), np.where(a_first, b, a)
     box = np.concatenate([np.repeat(first[:, None], 6, 1), np.repeat(second[:, None], 6, 1)], axis=1)  # (n, 12)
     face = np.tile(np.r_[0:6, 0:6], (n_kept, 1))
-    candidate = (box != ground) & ~((box == owner[kept, None]) & (face // 2 == axis[kept, None]))
+    candidate = ~is_ground[box] & ~((box == owner[kept, None]) & (face // 2 == axis[kept, None]))
     plane_n, plane_d = normals[box, face], offsets[box, face]  # (n, 12, 3), (n, 12)
     distance = np.abs(np.einsum("nki,nci->nkc", corner, plane_n) - plane_d[:, None, :])
     on_plane = (distance < config.plane_tol * (1 + np.abs(plane_d[:, None, :]))) & candidate[:, None, :]
-    conditioning = np.abs(np.einsum("ncdi,ni->ncd", np.cross(plane_n[:, :, None, :], plane_n[:, None, :, :]), u[kept]))
+    conditioning = np.abs(np.einsum("ncdi,ni->ncd", np.cross(plane_n[:, :, None, :], plane_n[:, None, :, :]), u))
     conditioning = np.triu(conditioning, k=1)[:, None]  # (n, 1, 12, 12), i < j
     usable = on_plane[:, :, :, None] & on_plane[:, :, None, :] & (conditioning > 1e-6)
     score = np.where(usable, conditioning, -1.0).reshape(n_kept, n_corners, -1)

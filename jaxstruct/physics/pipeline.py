@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxstruct.geometry.interfaces import Interfaces, compute_interfaces
+from jaxstruct.geometry.interfaces import Interfaces, compute_interfaces_batch
 from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, physics_loss, shape_physics
 from jaxstruct.physics.system import ContactStructure, force_system, pad_boxes, pad_structure
 
@@ -86,7 +86,7 @@ def score_shapes(boxes_list: list[np.ndarray], config: PhysicsConfig = PhysicsCo
                  with_grad: bool = False) -> list[ShapeScore]:
     """MOI, Hover Penalty (and gradients) of many shapes, each given as leaf boxes (P_i, 12)."""
     boxes_list = [np.asarray(b, dtype=np.float64).reshape(-1, 12) for b in boxes_list]
-    interfaces = [compute_interfaces(b, config.contact) for b in boxes_list]
+    interfaces = compute_interfaces_batch(boxes_list, config.contact)
     scores: list[ShapeScore | None] = [None] * len(boxes_list)
     fn = compiled_physics(config, with_grad)
     for bucket, members in group_by_bucket(interfaces).items():

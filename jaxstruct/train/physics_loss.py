@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.data.batch import TreeBatch
-from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces
+from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces_batch
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch, TeacherForced
@@ -143,14 +143,15 @@ def host_contact_structures(boxes: np.ndarray, mask: np.ndarray, scored: np.ndar
     scored (R,) → (ContactStructure with a leading R axis, fits (R,) bool). A shape with more
     than ``max_vertices`` interface vertices does not fit and gets the empty structure."""
     r, p = mask.shape
+    scored_rows = np.flatnonzero(scored)
+    interfaces = dict(zip(scored_rows, compute_interfaces_batch(
+        [np.asarray(boxes[i][mask[i]], np.float64) for i in scored_rows], contact)))
     rows, fits = [], np.zeros(r, bool)
     empty = empty_structure(p, max_vertices)
     for i in range(r):
         row = empty
-        if scored[i]:
-            interfaces = compute_interfaces(np.asarray(boxes[i][mask[i]], np.float64), contact)
-            if len(interfaces.vert_iface) <= max_vertices:
-                row, fits[i] = pad_structure(interfaces, p, max_vertices), True
+        if i in interfaces and len(interfaces[i].vert_iface) <= max_vertices:
+            row, fits[i] = pad_structure(interfaces[i], p, max_vertices), True
         rows.append(row)
     return ContactStructure(*(np.stack(field) for field in zip(*rows))), fits
 
