@@ -69,6 +69,30 @@ def test_partnet_and_smoke_configs_load():
     assert (quick.model.encoder_init, quick.model.decoder_init, quick.train.kl_warmup_steps) == ("he", "he", 250)
 
 
+def test_physics_configs_extend_their_base_and_turn_physics_on():
+    assert not default_config().physics.enabled  # StructureNet's configs: off
+    for name, base in (("quick_chair_physics", "quick_chair"), ("partnet_chair_physics", "partnet_chair")):
+        on = load_config(os.path.join(CONFIGS, f"{name}.yaml"))
+        off = load_config(os.path.join(CONFIGS, f"{base}.yaml"))
+        assert on.physics.enabled and not off.physics.enabled
+        assert (on.physics.w_moi, on.physics.w_hp, on.physics.fraction) == (1.0, 1.0, 1.0)
+        assert (on.data, on.model, on.train) == (off.data, off.model, off.train)
+
+
+def test_extends_merges_sections_and_reports_cycles(tmp_path):
+    (tmp_path / "base.yaml").write_text("train:\n  epochs: 7\n  lr: 2.0e-3\nmodel:\n  feature_size: 64\n")
+    (tmp_path / "child.yaml").write_text("extends: base\ntrain:\n  epochs: 9\n")
+    child = load_config(str(tmp_path / "child.yaml"), ["model.hidden_size=32"])
+    assert (child.train.epochs, child.train.lr, child.model.feature_size, child.model.hidden_size) == (9, 2e-3, 64, 32)
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("extends: a\n")
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config(str(tmp_path / "a.yaml"))
+    (tmp_path / "orphan.yaml").write_text("extends: missing\n")
+    with pytest.raises(ConfigError, match="missing.yaml: cannot read config .*extended by"):
+        load_config(str(tmp_path / "orphan.yaml"))
+
+
 def test_overrides_are_yaml_scalars_checked_against_the_schema():
     config = load_config(os.path.join(CONFIGS, "smoke.yaml"),
                          ["train.lr=1e-4", "data.bucket_sizes=[8, 24]", "model.feature_size=16",
@@ -377,6 +401,29 @@ def test_metrics_csv_columns_and_rows(reference_run, tiny_config):
     assert all(r["skipped_updates"] == "0" for r in rows)
     assert all(r["grad_norm"] == "" for r in val_rows)
     assert all(np.isfinite(float(r["total"])) for r in rows)
+
+
+@pytest.mark.slow
+def test_training_with_physics_logs_moi_and_hover_penalty(tiny_config, tmp_path):
+    """MOI + HP in the loss on every shape: metrics.csv gains their columns, train and val, and
+    the total is StructureNet's terms plus the physics term."""
+    import dataclasses
+
+    from jaxstruct.train.loop import train
+
+    config = dataclasses.replace(tiny_config, physics=dataclasses.replace(tiny_config.physics, enabled=True),
+                                 train=dataclasses.replace(tiny_config.train, epochs=1))
+    summary = train(config, str(tmp_path / "physics"))
+    rows = _csv_rows(str(tmp_path / "physics"), drop=())
+    assert set(EXPECTED_COLUMNS) | {"moi", "hover_penalty", "physics", "physics_left_out"} == set(rows[0])
+    for row in rows:
+        moi, hover, physics = float(row["moi"]), float(row["hover_penalty"]), float(row["physics"])
+        assert moi >= 0 and hover >= 0 and physics == pytest.approx(moi + hover, rel=1e-5)
+        parts = float(row["recon"]) + float(row["kldiv"]) + physics
+        assert float(row["total"]) == pytest.approx(parts, rel=1e-5)
+    assert {r["split"] for r in rows} == {"train", "val"}
+    assert max(float(r["physics"]) for r in rows) > 0  # the random network's chairs do not stand
+    assert summary["skipped_updates"] == 0
 
 
 def test_resume_after_a_kill_is_bit_exact(reference_run, tiny_config, tmp_path):

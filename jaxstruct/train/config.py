@@ -2,7 +2,8 @@
 ``physics`` (the MOI + Hover Penalty terms, off unless ``physics.enabled``).
 
 ``load_config(path, overrides)`` reads a file (any subset of keys; the rest take the defaults
-below, which are ``configs/synthetic_chair.yaml``), applies ``section.key=value`` overrides
+below, which are ``configs/synthetic_chair.yaml``; ``extends: NAME`` starts from the file NAME
+beside it), applies ``section.key=value`` overrides
 (values parsed as YAML scalars or flow lists), and checks every key and type. Mistakes raise
 ``ConfigError`` whose message is one line naming the file (or the override) and the key.
 
@@ -73,7 +74,8 @@ class PhysicsTrainConfig:
     enabled: bool = False
     w_moi: float = 1.0                 # the paper's weights
     w_hp: float = 1.0
-    decoding: str = "prior"            # teacher_forced | prior | both: which leaf boxes are scored
+    decoding: str = "teacher_forced"   # teacher_forced | prior | both: which leaf boxes are scored (README)
+    prior_samples: int = 0             # prior / both: free decodings of z ~ N(0, I) a step (0: batch_size)
     max_parts: int = 0                 # leaves a shape's physics holds (0: the training data's largest, bucketed)
     max_vertices: int = 0              # interface vertices a shape's physics holds (0: 12 per part)
     fraction: float = 1.0              # share of each batch scored (the seed paper: 0.125)
@@ -272,12 +274,38 @@ def load_config(path: str | os.PathLike | None, overrides: list[str] = ()) -> Ru
     if path is None:
         return config_from_dict({}, "<default config>", overrides)
     source = os.fspath(path)
+    return config_from_dict(_read_with_base(source, ()), source, overrides)
+
+
+def _read_with_base(source: str, chain: tuple[str, ...]) -> Any:
+    """A config file's mapping; ``extends: NAME`` (a file beside it, ``.yaml`` optional) is read
+    first and this file's keys override its keys section by section."""
     try:
         with open(source, encoding="utf-8") as f:
             text = f.read()
     except OSError as e:
-        raise ConfigError(f"{source}: cannot read config ({e.strerror or e})") from None
-    return config_from_dict(_parse_yaml(text, source), source, overrides)
+        where = f" (extended by {chain[-1]})" if chain else ""
+        raise ConfigError(f"{source}: cannot read config ({e.strerror or e}){where}") from None
+    data = _parse_yaml(text, source)
+    if not isinstance(data, dict) or "extends" not in data:
+        return data
+    data = dict(data)
+    name = data.pop("extends")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{source}: 'extends' must name a config file beside it (got {name!r})")
+    parent = os.path.join(os.path.dirname(source), name if name.endswith((".yaml", ".yml")) else f"{name}.yaml")
+    if os.path.abspath(parent) in [os.path.abspath(c) for c in chain + (source,)]:
+        raise ConfigError(f"{source}: 'extends: {name}' makes a cycle")
+    merged = _read_with_base(parent, chain + (source,)) or {}
+    if not isinstance(merged, dict):
+        raise ConfigError(f"{parent}: the top level must be a mapping with sections {', '.join(SECTIONS)}")
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in merged.items()}
+    for section, body in data.items():
+        if isinstance(body, dict) and isinstance(merged.get(section), dict):
+            merged[section].update(body)
+        else:
+            merged[section] = body
+    return merged
 
 
 def resolve_config_path(name_or_path: str, search_dir: str = "configs") -> str:
@@ -338,6 +366,7 @@ def validate_config(config: RunConfig, source: str) -> None:
         (physics.host in HOST_MODES, "physics.host", f"must be one of {', '.join(HOST_MODES)}"),
         (0 <= physics.max_parts <= PART_BUCKETS[-1], "physics.max_parts", f"must be between 0 (automatic) and {PART_BUCKETS[-1]}"),
         (physics.max_vertices >= 0, "physics.max_vertices", "must be non-negative (0: 12 per part)"),
+        (physics.prior_samples >= 0, "physics.prior_samples", "must be non-negative (0: batch_size)"),
         (0 < physics.fraction <= 1, "physics.fraction", "must be in (0, 1]"),
     ]
     for ok, key, message in checks:

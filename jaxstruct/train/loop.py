@@ -338,7 +338,8 @@ def physics_settings(config: RunConfig, train_trees: list):
         return None
     pl.enable_float64()
     max_parts = p.max_parts or pl.part_bucket(max(len(leaf_boxes(t)) for t in train_trees))
-    return pl.PhysicsLossSettings(w_moi=p.w_moi, w_hp=p.w_hp, decoding=p.decoding, max_parts=max_parts,
+    return pl.PhysicsLossSettings(w_moi=p.w_moi, w_hp=p.w_hp, decoding=p.decoding,
+                                  prior_samples=p.prior_samples, max_parts=max_parts,
                                   max_vertices=p.max_vertices or 12 * max_parts, fraction=p.fraction,
                                   host=p.host)
 

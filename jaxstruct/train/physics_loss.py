@@ -11,8 +11,9 @@ The physics sees the leaf boxes of
 
 * ``"teacher_forced"``: the ground-truth structure decoded from the posterior sample (the
   reconstruction's boxes, already computed by the loss);
-* ``"prior"``: free decodings of z ~ N(0, I), one per batch row (what users sample and what
-  the experiment scores; the discrete decisions are held fixed, the boxes carry the gradient);
+* ``"prior"``: free decodings of z ~ N(0, I), one per batch row or ``prior_samples`` (what
+  users sample and what the experiment scores; the discrete decisions are held fixed, the
+  boxes carry the gradient);
 * ``"both"``: the two, concatenated.
 
 The interfaces are discrete (which box faces bound each interface polygon), so holding them
@@ -60,7 +61,8 @@ class PhysicsLossSettings:
 
     w_moi: float = 1.0
     w_hp: float = 1.0
-    decoding: str = "prior"
+    decoding: str = "teacher_forced"
+    prior_samples: int = 0           # prior / both: free decodings a step (0: one per batch row)
     max_parts: int = 16              # leaves a shape's physics holds; shapes with more are left out
     max_vertices: int = 192          # interface vertices a shape's physics holds; likewise
     fraction: float = 1.0            # share of each batch's rows scored (the seed paper: 1/8)
@@ -236,8 +238,8 @@ class PhysicsLoss:
         if s.decoding in ("teacher_forced", "both"):
             parts.append(teacher_forced_leaves(decoded, batch, s.max_parts))
         if s.decoding in ("prior", "both"):
-            z = jax.random.normal(jax.random.fold_in(key, 1), (batch.node_exists.shape[0], config.feature_size),
-                                  jnp.float32)
+            n_samples = s.prior_samples or batch.node_exists.shape[0]
+            z = jax.random.normal(jax.random.fold_in(key, 1), (n_samples, config.feature_size), jnp.float32)
             parts.append(free_decoded_leaves(vae.decode(params, z, config), s.max_parts))
         leaves = parts[0] if len(parts) == 1 else _concat(parts)
         n_rows = leaves.mask.shape[0]
