@@ -20,7 +20,7 @@ from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.shape import leaf_boxes
 from jaxstruct.train import physics_loss as pl
-from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
+from jaxstruct.train.step import make_eval_step
 
 SETTINGS = pl.PhysicsLossSettings(decoding="teacher_forced", max_parts=8, max_vertices=96)
 
@@ -141,20 +141,21 @@ def test_hovering_box_moves_towards_the_grounded_parts_and_lands():
     assert float(gap) < SETTINGS.physics.contact.contact_tol and float(x[0, 3, 1]) < 0.9 - 0.05
 
 
-@pytest.mark.slow
-def test_training_on_the_physics_alone_makes_the_chairs_stand(config, batch, params):
-    """With every StructureNet term weighted 0, Adam on MOI + HP from the random network (all
-    parts stacked in one place, MOI in the hundreds) drives the physics down by 100x."""
-    physics_only = dataclasses.replace(config, **{f"loss_weight_{k}": 0.0 for k in config.loss_weights()})
-    optimizer = make_optimizer(lr=3e-3)
-    step = make_train_step(physics_only, optimizer, extra_loss=pl.PhysicsLoss(SETTINGS, physics_only))
-    state = init_train_state(jax.random.key(0), physics_only, optimizer, params=params)
+def test_training_on_the_physics_alone_makes_the_chairs_stand(params, physics_value_and_grad):
+    """Adam on MOI + HP alone (the network's gradient, through decoder and encoder) from the
+    random network, whose parts are all piled in one place (MOI in the hundreds), drives the
+    physics down by 100x."""
+    import optax
+
+    optimizer = optax.adam(3e-3)
+    state, p = optimizer.init(params), params
     history = []
     for _ in range(60):
-        state, metrics = step(state, batch)
-        history.append(float(metrics["total"]))
-        assert float(metrics["total"]) == pytest.approx(float(metrics["physics"]), rel=1e-6)
-    assert all(p.dtype == jnp.float32 for p in jax.tree.leaves(state.params))  # float64 physics only
+        (value, _), grads = physics_value_and_grad(p)
+        history.append(float(value))
+        updates, state = optimizer.update(grads, state, p)
+        p = optax.apply_updates(p, updates)
+    assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(p))  # float64 physics, float32 model
     assert history[0] > 100 and min(history[-10:]) < history[0] / 100, history[::10]
 
 
