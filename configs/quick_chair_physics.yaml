@@ -11,4 +11,7 @@ physics:
   max_parts: 0               # 0: the largest training chair's leaf count, bucketed (8, 12, 16, 24, ...)
   max_vertices: 0            # 0: 12 interface vertices per part; larger shapes are left out and counted
   fraction: 1.0              # every shape of every batch (the seed paper: 0.125)
+  start_step: 250            # the random network piles every part in one place (MOI ~600 a chair, HP ~10);
+  warmup_steps: 250          # from the start the physics swamps the reconstruction, so it comes in after
+                             # the KL warm-up and ramps up over 250 steps (metrics log it throughout)
   host: callback             # interfaces from inside the jitted step (host: prepass runs a forward pass first)

@@ -17,7 +17,7 @@ from jaxstruct.model.layers import init_dense
 from jaxstruct.model.losses import free_nats_kl, kl_divergence
 from jaxstruct.model.vae import ModelConfig, encode, init_params
 from jaxstruct.shape import Edge, make_box, make_leaf, make_node
-from jaxstruct.train.step import kl_warmup_scale
+from jaxstruct.train.step import warmup_scale
 
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 
@@ -85,9 +85,13 @@ def test_free_nats_floor_the_kl_of_each_dimension():
 
 
 def test_kl_warmup_rises_linearly_then_stays_at_one():
-    scales = [float(kl_warmup_scale(jnp.asarray(s), 4)) for s in range(6)]
+    scales = [float(warmup_scale(jnp.asarray(s), 4)) for s in range(6)]
     assert scales == pytest.approx([0.25, 0.5, 0.75, 1.0, 1.0, 1.0])
-    assert float(kl_warmup_scale(jnp.asarray(0), 0)) == 1.0
+    assert float(warmup_scale(jnp.asarray(0), 0)) == 1.0
+    # a delayed start (the physics terms): 0 before it, then the same ramp
+    delayed = [float(warmup_scale(jnp.asarray(s), 2, start_step=3)) for s in range(7)]
+    assert delayed == pytest.approx([0.0, 0.0, 0.0, 0.5, 1.0, 1.0, 1.0])
+    assert [float(warmup_scale(jnp.asarray(s), 0, start_step=2)) for s in range(4)] == [0.0, 0.0, 1.0, 1.0]
 
 
 def test_init_schemes_match_their_distributions():

@@ -3,7 +3,8 @@
 Both run in this process on the same generated chairs and the same force systems; the ratio is
 seed seconds per shape over ours. Ours is reported twice: the jitted device part alone (what a
 training step adds when interfaces are prepared by the input pipeline) and with the host
-interfaces (manifold3d) included.
+interfaces (manifold3d) included; ``host_ms`` is the interfaces' time per shape, computed for the
+whole batch of a size in one ``compute_interfaces_batch`` call as training does.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def run(args) -> int:
     import numpy as np
 
     from jaxstruct.data.synth import generate_chair
-    from jaxstruct.geometry.interfaces import compute_interfaces
+    from jaxstruct.geometry.interfaces import compute_interfaces_batch
     from jaxstruct.physics.moi import PhysicsConfig
     from jaxstruct.physics.pipeline import compiled_physics, group_by_bucket, host_force_system, stack_padded
     from jaxstruct.physics.reference import seed_moi
@@ -49,7 +50,7 @@ def run(args) -> int:
         rng = np.random.default_rng([args.seed, size])
         boxes = [leaf_boxes(generate_chair(rng, n_parts=size)) for _ in range(args.shapes)]
         t0 = time.perf_counter()
-        interfaces = [compute_interfaces(b, config.contact) for b in boxes]
+        interfaces = compute_interfaces_batch(boxes, config.contact)
         host_s = (time.perf_counter() - t0) / len(boxes)
         compile_s, device_s, steps = 0.0, 0.0, np.zeros(len(boxes))
         moi, status = np.zeros(len(boxes)), np.zeros(len(boxes), int)
@@ -68,7 +69,8 @@ def run(args) -> int:
         device_s /= len(boxes)
         row = {"size": size, "mean_parts": float(np.mean([f.n_parts for f in interfaces])),
                "mean_vertices": float(np.mean([len(f.vert_iface) for f in interfaces])),
-               "buckets": [list(k) for k in buckets], "compile_s": compile_s, "ours_device_ms": 1e3 * device_s,
+               "buckets": [list(k) for k in buckets], "compile_s": compile_s, "host_ms": 1e3 * host_s,
+               "ours_device_ms": 1e3 * device_s,
                "ours_with_host_ms": 1e3 * (device_s + host_s),
                "mean_newton_steps": float(steps.mean()), "all_successful": bool(np.all(status == 0))}
         if size <= args.seed_max_parts and args.seed_shapes > 0:
@@ -95,12 +97,12 @@ def run(args) -> int:
         print(json.dumps(summary))
         return 0
     print(f"batched MOI + gradient, float64, {summary['device']}, {args.shapes} shapes per size")
-    print(f"{'parts':>6} {'verts':>6} {'ours ms':>9} {'+host ms':>9} {'steps':>6} {'seed ms':>9} "
+    print(f"{'parts':>6} {'verts':>6} {'host ms':>8} {'ours ms':>9} {'+host ms':>9} {'steps':>6} {'seed ms':>9} "
           f"{'speedup':>9} {'+host':>7} {'compile s':>9}")
     for r in rows:
         seed = f"{r['seed_ms']:9.1f} {r['speedup_device']:8.0f}x {r['speedup_with_host']:6.0f}x" if "seed_ms" in r \
             else f"{'-':>9} {'-':>9} {'-':>7}"
-        print(f"{r['mean_parts']:6.1f} {r['mean_vertices']:6.0f} {r['ours_device_ms']:9.3f} "
+        print(f"{r['mean_parts']:6.1f} {r['mean_vertices']:6.0f} {r['host_ms']:8.2f} {r['ours_device_ms']:9.3f} "
               f"{r['ours_with_host_ms']:9.3f} {r['mean_newton_steps']:6.1f} {seed} {r['compile_s']:9.1f}")
     print(f"cost growth ~ parts^{summary['ours_growth_exponent']:.2f} (ours)"
           + (f", parts^{summary['seed_growth_exponent']:.2f} (seed)" if "seed_growth_exponent" in summary else ""))

@@ -69,11 +69,12 @@ def forward(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig)
 
 def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
             extra_loss: ExtraLoss | None = None, kl_scale: jax.Array | float = 1.0,
-            extra_inputs: Any = None) -> tuple[jax.Array, dict[str, jax.Array]]:
+            extra_inputs: Any = None, extra_scale: jax.Array | float = 1.0) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Teacher-forced reconstruction + kl_scale·β·KL, mean over the valid shapes of the batch.
 
     ``kl_scale`` (a scalar, may be traced) is the KL warm-up factor; the reported ``kldiv``
-    term is β·KL at full weight either way. Returns the total and the weighted terms (keys:
+    term is β·KL at full weight either way. ``extra_scale`` likewise scales the ``extra_loss``
+    term in the total (its warm-up), not what it reports. Returns the total and the weighted terms (keys:
     box, anchor, leaf, exists, semantic, edge_exists, sym, adj, kldiv; ``recon`` = their sum
     without kldiv; ``total`` = what is minimised) plus whatever ``extra_loss`` reports
     (it is given ``extra_inputs``).
@@ -93,7 +94,7 @@ def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
     total = metrics["recon"] + kl_scale * weights["kldiv"] * _batch_mean(kl_objective, valid)
     if extra_loss is not None:
         extra, extra_metrics = extra_loss(params, batch, decoded, key, extra_inputs)
-        total = total + extra
+        total = total + extra_scale * extra
         metrics.update(extra_metrics)
     metrics["total"] = total
     return total, metrics

@@ -79,6 +79,8 @@ class PhysicsTrainConfig:
     max_parts: int = 0                 # leaves a shape's physics holds (0: the training data's largest, bucketed)
     max_vertices: int = 0              # interface vertices a shape's physics holds (0: 12 per part)
     fraction: float = 1.0              # share of each batch scored (the seed paper: 0.125)
+    start_step: int = 0                # weight 0 before this optimizer step (the MOI is still logged) ...
+    warmup_steps: int = 0              # ... then rising linearly to 1 over this many steps
     host: str = "callback"             # callback (inside the jitted step) | prepass (a forward pass first)
 
 
@@ -368,6 +370,8 @@ def validate_config(config: RunConfig, source: str) -> None:
         (physics.max_vertices >= 0, "physics.max_vertices", "must be non-negative (0: 12 per part)"),
         (physics.prior_samples >= 0, "physics.prior_samples", "must be non-negative (0: batch_size)"),
         (0 < physics.fraction <= 1, "physics.fraction", "must be in (0, 1]"),
+        (physics.start_step >= 0 and physics.warmup_steps >= 0, "physics.start_step/warmup_steps",
+         "must be non-negative"),
     ]
     for ok, key, message in checks:
         if not ok:

@@ -341,7 +341,7 @@ def physics_settings(config: RunConfig, train_trees: list):
     return pl.PhysicsLossSettings(w_moi=p.w_moi, w_hp=p.w_hp, decoding=p.decoding,
                                   prior_samples=p.prior_samples, max_parts=max_parts,
                                   max_vertices=p.max_vertices or 12 * max_parts, fraction=p.fraction,
-                                  host=p.host)
+                                  start_step=p.start_step, warmup_steps=p.warmup_steps, host=p.host)
 
 
 @functools.lru_cache(maxsize=4)
@@ -354,7 +354,9 @@ def step_functions(model_config, lr: float, decay_every: int, decay_rate: float,
 
     optimizer = make_optimizer(lr=lr, decay_every=decay_every, decay_rate=decay_rate, weight_decay=weight_decay)
     extra = None if physics is None else pl.PhysicsLoss(physics, model_config)
-    train_step = make_train_step(model_config, optimizer, extra_loss=extra, kl_warmup_steps=kl_warmup_steps)
+    warmup = (0, 0) if physics is None else (physics.start_step, physics.warmup_steps)
+    train_step = make_train_step(model_config, optimizer, extra_loss=extra, kl_warmup_steps=kl_warmup_steps,
+                                 extra_warmup=warmup)
     eval_step = make_eval_step(model_config, extra_loss=extra)
     if physics is not None and physics.host == "prepass":
         train_step, eval_step = pl.prepass_train_step(train_step, extra), pl.prepass_eval_step(eval_step, extra)

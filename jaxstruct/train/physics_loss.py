@@ -66,6 +66,8 @@ class PhysicsLossSettings:
     max_parts: int = 16              # leaves a shape's physics holds; shapes with more are left out
     max_vertices: int = 192          # interface vertices a shape's physics holds; likewise
     fraction: float = 1.0            # share of each batch's rows scored (the seed paper: 1/8)
+    start_step: int = 0              # the physics weight is 0 before this optimizer step ...
+    warmup_steps: int = 0            # ... then rises linearly to 1 over this many
     host: str = "callback"
     physics: PhysicsConfig = PhysicsConfig()
 

@@ -51,12 +51,14 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-def kl_warmup_scale(step: jax.Array, warmup_steps: int) -> jax.Array:
-    """The KL weight's factor at optimizer step ``step``: rises linearly from 0 to 1 over the
-    first ``warmup_steps`` steps (1 throughout when 0, StructureNet's setting)."""
+def warmup_scale(step: jax.Array, warmup_steps: int, start_step: int = 0) -> jax.Array:
+    """A loss weight's factor at optimizer step ``step``: 0 before ``start_step``, then rising
+    linearly to 1 over ``warmup_steps`` steps (1 from ``start_step`` on when 0; 1 throughout
+    with both 0, StructureNet's setting for the KL)."""
+    step = step.astype(jnp.float32) - start_step
     if warmup_steps <= 0:
-        return jnp.ones((), jnp.float32)
-    return jnp.clip((step.astype(jnp.float32) + 1.0) / warmup_steps, 0.0, 1.0)
+        return (step >= 0).astype(jnp.float32)
+    return jnp.clip((step + 1.0) / warmup_steps, 0.0, 1.0)
 
 
 def step_keys(state: TrainState) -> tuple[jax.Array, jax.Array]:
@@ -67,10 +69,12 @@ def step_keys(state: TrainState) -> tuple[jax.Array, jax.Array]:
 
 
 def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation,
-                    extra_loss: ExtraLoss | None = None, kl_warmup_steps: int = 0
+                    extra_loss: ExtraLoss | None = None, kl_warmup_steps: int = 0,
+                    extra_warmup: tuple[int, int] = (0, 0)
                     ) -> Callable[[TrainState, TreeBatch], tuple[TrainState, dict[str, jax.Array]]]:
     """``train_step(state, batch, extra_inputs=None) -> (state, metrics)``, jitted
-    (``extra_inputs`` is handed to ``extra_loss``).
+    (``extra_inputs`` is handed to ``extra_loss``; ``extra_warmup`` = (start step, warm-up
+    steps) of its weight, see ``warmup_scale``).
 
     A non-finite loss or gradient leaves params and optimizer state unchanged and counts in
     ``state.n_skipped``. Metrics: the terms of ``loss_fn`` (and of ``extra_loss``), the
@@ -80,8 +84,10 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
 
     def train_step(state: TrainState, batch: TreeBatch, extra_inputs=None) -> tuple[TrainState, dict[str, jax.Array]]:
         _, key = step_keys(state)
-        kl_scale = kl_warmup_scale(state.step, kl_warmup_steps)
-        (loss, metrics), grads = grad_fn(state.params, batch, key, config, extra_loss, kl_scale, extra_inputs)
+        kl_scale = warmup_scale(state.step, kl_warmup_steps)
+        extra_scale = warmup_scale(state.step, extra_warmup[1], extra_warmup[0])
+        (loss, metrics), grads = grad_fn(state.params, batch, key, config, extra_loss, kl_scale, extra_inputs,
+                                         extra_scale)
         finite = jnp.isfinite(loss) & _all_finite(grads)
         safe_grads = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
         updates, new_opt_state = optimizer.update(safe_grads, state.opt_state, state.params)
