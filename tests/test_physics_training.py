@@ -18,6 +18,7 @@ from jaxstruct.data.semantics import load_semantics
 from jaxstruct.data.synth import generate_chair, shape_rng
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
+from jaxstruct.physics.system import UNIT_BOX
 from jaxstruct.shape import leaf_boxes
 from jaxstruct.train import physics_loss as pl
 from jaxstruct.train.step import make_eval_step
@@ -73,7 +74,7 @@ def test_leaf_selection_keeps_real_leaves_in_node_order_and_leaves_out_big_shape
     picked = pl.select_leaves(node_box, is_leaf, jnp.array([True]), max_parts=4)
     np.testing.assert_array_equal(picked.mask, [[True, True, True, False]])
     np.testing.assert_array_equal(picked.boxes[0, :3], node_box[0, [1, 3, 4]])
-    np.testing.assert_array_equal(picked.boxes[0, 3], pl._UNIT_BOX)
+    np.testing.assert_array_equal(picked.boxes[0, 3], UNIT_BOX)
     assert bool(picked.scored[0])
     too_many = pl.select_leaves(node_box, is_leaf, jnp.array([True]), max_parts=2)
     assert not bool(too_many.scored[0])

@@ -101,10 +101,13 @@ def per_part(x: np.ndarray, n_parts: int, fill) -> np.ndarray:
     return out
 
 
+# the box that pads a shape's parts: at the origin, unit size, axis-aligned
+UNIT_BOX = np.array([0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 1, 0], dtype=np.float64)
+
+
 def pad_boxes(boxes: np.ndarray, n_parts: int) -> np.ndarray:
     """Leaf boxes (p, 12) padded with unit boxes to (n_parts, 12)."""
-    unit = np.array([0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 1, 0], dtype=np.float64)
-    out = np.tile(unit, (n_parts, 1))
+    out = np.tile(UNIT_BOX, (n_parts, 1))
     out[: len(boxes)] = boxes
     return out
 

@@ -338,7 +338,7 @@ def config_differences(a: RunConfig, b: RunConfig) -> list[str]:
 def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
     from jaxstruct.model.config import INIT_SCHEMES
-    from jaxstruct.train.physics_loss import DECODINGS, HOST_MODES, PART_BUCKETS
+    from jaxstruct.train.physics_loss import DECODINGS, HOST_MODES, MAX_PARTS
 
     data, train, physics = config.data, config.train, config.physics
     checks = [
@@ -366,7 +366,7 @@ def validate_config(config: RunConfig, source: str) -> None:
         (physics.w_moi >= 0 and physics.w_hp >= 0, "physics.w_moi/w_hp", "must be non-negative"),
         (physics.decoding in DECODINGS, "physics.decoding", f"must be one of {', '.join(DECODINGS)}"),
         (physics.host in HOST_MODES, "physics.host", f"must be one of {', '.join(HOST_MODES)}"),
-        (0 <= physics.max_parts <= PART_BUCKETS[-1], "physics.max_parts", f"must be between 0 (automatic) and {PART_BUCKETS[-1]}"),
+        (0 <= physics.max_parts <= MAX_PARTS, "physics.max_parts", f"must be between 0 (automatic) and {MAX_PARTS}"),
         (physics.max_vertices >= 0, "physics.max_vertices", "must be non-negative (0: 12 per part)"),
         (physics.prior_samples >= 0, "physics.prior_samples", "must be non-negative (0: batch_size)"),
         (0 < physics.fraction <= 1, "physics.fraction", "must be in (0, 1]"),

@@ -47,12 +47,12 @@ from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch, TeacherForced
 from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics
-from jaxstruct.physics.system import ContactStructure, empty_structure, pad_structure
+from jaxstruct.physics.pipeline import bucket_for
+from jaxstruct.physics.system import UNIT_BOX, ContactStructure, empty_structure, pad_structure
 
 DECODINGS = ("teacher_forced", "prior", "both")
 HOST_MODES = ("callback", "prepass")
-PART_BUCKETS = (8, 12, 16, 24, 32, 48, 64)
-_UNIT_BOX = np.array([0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 1, 0], np.float32)
+MAX_PARTS = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,8 +78,9 @@ def enable_float64() -> None:
 
 
 def part_bucket(n_leaves: int) -> int:
-    """The smallest of 8, 12, 16, 24, 32, 48, 64 holding ``n_leaves`` (64 beyond)."""
-    return next((b for b in PART_BUCKETS if b >= n_leaves), PART_BUCKETS[-1])
+    """The physics' part bucket (8, 12, 16, 24, 32, 48, 64: ``pipeline.bucket_for``) holding
+    ``n_leaves``, at most ``MAX_PARTS``."""
+    return min(bucket_for(n_leaves, 0).n_parts, MAX_PARTS)
 
 
 def as_model_batch(batch: TreeBatch) -> TreeBatch:
@@ -113,7 +114,7 @@ def select_leaves(node_box: jax.Array, is_leaf: jax.Array, shape_valid: jax.Arra
     count = jnp.sum(is_leaf, axis=1)
     mask = jnp.arange(max_parts)[None, :] < count[:, None]
     boxes = jnp.take_along_axis(node_box, order[..., None], axis=1)
-    boxes = jnp.where(mask[..., None], boxes, jnp.asarray(_UNIT_BOX, node_box.dtype))
+    boxes = jnp.where(mask[..., None], boxes, jnp.asarray(UNIT_BOX, node_box.dtype))
     return LeafBoxes(boxes, mask, shape_valid & (count >= 1) & (count <= max_parts))
 
 
