@@ -228,12 +228,6 @@ class PhysicsLoss:
             raise ValueError(f"physics host must be one of {', '.join(HOST_MODES)} (got {settings.host!r})")
         self.settings, self.model_config = settings, model_config
 
-    def __hash__(self):
-        return hash((self.settings, self.model_config))
-
-    def __eq__(self, other):
-        return isinstance(other, PhysicsLoss) and (self.settings, self.model_config) == (other.settings, other.model_config)
-
     def leaves(self, params: dict, batch: TreeBatch, decoded: TeacherForced, key: jax.Array) -> LeafBoxes:
         """The leaf boxes the physics scores this step (rows: teacher forced, then prior)."""
         s, config = self.settings, self.model_config
