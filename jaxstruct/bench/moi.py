@@ -86,9 +86,10 @@ def run(args) -> int:
             row["speedup_with_host"] = row["seed_ms"] / row["ours_with_host_ms"]
             row["seed_minus_ours_moi_max"] = float(max(gaps))
         rows.append(row)
-    summary = {"rows": rows, "device": jax.devices()[0].device_kind,
-               "ours_growth_exponent": _fit_exponent([r["mean_parts"] for r in rows],
-                                                     [r["ours_device_ms"] for r in rows])}
+    summary = {"rows": rows, "device": jax.devices()[0].device_kind}
+    if len(rows) >= 2:  # a growth exponent needs two sizes
+        summary["ours_growth_exponent"] = _fit_exponent([r["mean_parts"] for r in rows],
+                                                        [r["ours_device_ms"] for r in rows])
     seeded = [r for r in rows if "seed_ms" in r]
     if len(seeded) >= 2:
         summary["seed_growth_exponent"] = _fit_exponent([r["mean_parts"] for r in seeded],
@@ -104,6 +105,7 @@ def run(args) -> int:
             else f"{'-':>9} {'-':>9} {'-':>7}"
         print(f"{r['mean_parts']:6.1f} {r['mean_vertices']:6.0f} {r['host_ms']:8.2f} {r['ours_device_ms']:9.3f} "
               f"{r['ours_with_host_ms']:9.3f} {r['mean_newton_steps']:6.1f} {seed} {r['compile_s']:9.1f}")
-    print(f"cost growth ~ parts^{summary['ours_growth_exponent']:.2f} (ours)"
-          + (f", parts^{summary['seed_growth_exponent']:.2f} (seed)" if "seed_growth_exponent" in summary else ""))
+    if "ours_growth_exponent" in summary:
+        print(f"cost growth ~ parts^{summary['ours_growth_exponent']:.2f} (ours)"
+              + (f", parts^{summary['seed_growth_exponent']:.2f} (seed)" if "seed_growth_exponent" in summary else ""))
     return 0
