@@ -93,20 +93,10 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
 
     with tempfile.TemporaryDirectory(prefix="jaxstruct-bench-cache-") as cache_dir, compile_cache_at(cache_dir):
         jax.clear_caches()  # nothing compiled earlier in this process is reused
-        tick = time.perf_counter()
-        state, metrics = train_step(state, batch)
-        jax.block_until_ready((state, metrics))
-        compile_cold_s = time.perf_counter() - tick
+        state, metrics, compile_cold_s = _first_call(train_step, state, batch)
         jax.clear_caches()  # forget the compiled step in memory; the persistent cache keeps it
-        tick = time.perf_counter()
-        state, metrics = train_step(state, batch)
-        jax.block_until_ready((state, metrics))
-        compile_warm_s = time.perf_counter() - tick
-    tick = time.perf_counter()
-    for _ in range(steps):
-        state, metrics = train_step(state, batch)
-    jax.block_until_ready((state, metrics))
-    step_s = (time.perf_counter() - tick) / steps
+        state, metrics, compile_warm_s = _first_call(train_step, state, batch)
+    state, metrics, step_s = _steady(train_step, state, batch, steps)
     shapes_per_s = batch_size / step_s
     device = jax.devices()[0]
     return {
@@ -129,18 +119,32 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
     }
 
 
-def _timed(step, state, batch, steps: int):
-    """``(state, metrics, compile_s, step_s)``: the first call (compiles), then ``steps`` timed calls."""
+def _first_call(step, state, batch):
+    """``(state, metrics, seconds)`` of one call, waited for (the first one compiles)."""
     import jax
 
     tick = time.perf_counter()
     state, metrics = jax.block_until_ready(step(state, batch))
-    compile_s = time.perf_counter() - tick
+    return state, metrics, time.perf_counter() - tick
+
+
+def _steady(step, state, batch, steps: int):
+    """``(state, metrics, seconds a step)`` over ``steps`` calls (0 steps: 0.0)."""
+    import jax
+
     tick = time.perf_counter()
+    metrics = None
     for _ in range(steps):
         state, metrics = step(state, batch)
     jax.block_until_ready((state, metrics))
-    return state, metrics, compile_s, (time.perf_counter() - tick) / steps
+    return state, metrics, (time.perf_counter() - tick) / steps if steps else 0.0
+
+
+def _timed(step, state, batch, steps: int):
+    """``(state, metrics, compile_s, step_s)``: the first call (compiles), then ``steps`` timed calls."""
+    state, metrics, compile_s = _first_call(step, state, batch)
+    state, later, step_s = _steady(step, state, batch, steps)
+    return state, later if later is not None else metrics, compile_s, step_s
 
 
 def _mean_time(fn, repeats: int) -> float:
