@@ -75,19 +75,11 @@ class Interfaces(NamedTuple):
         return [self.vertices[self.vert_iface == i] for i in range(self.n_interfaces)]
 
 
-def ground_top(frames: BoxFrames, config: ContactConfig) -> float:
-    """Height of the ground box's top (before growing by contact_tol / 2)."""
-    return float(corners(frames)[..., 1].min()) + config.ground_tol - config.contact_tol
-
-
 def with_ground(frames: BoxFrames, config: ContactConfig) -> BoxFrames:
-    """The frames with the ground box appended as index P (axis-aligned, top at ``ground_top``)."""
-    g = config.ground_extent
-    center = np.array([[frames.centers[:, 0].mean(), ground_top(frames, config) - g,
-                        frames.centers[:, 2].mean()]])
-    return BoxFrames(np.concatenate([frames.centers, center]),
-                     np.concatenate([frames.half_sizes, np.full((1, 3), g)]),
-                     np.concatenate([frames.axes, np.eye(3)[None]]))
+    """The frames of one shape with its ground box appended as index P: axis-aligned, centred
+    under the parts' mean, its top ``ground_tol - contact_tol`` above their lowest point."""
+    lowest = corners(frames)[..., 1].min(axis=1)
+    return _with_grounds(frames, lowest, _BatchLayout.of([len(frames.centers)]), config)
 
 
 def compute_interfaces(boxes: np.ndarray, config: ContactConfig = ContactConfig()) -> Interfaces:
@@ -165,8 +157,8 @@ def _per_shape(reduce, values: np.ndarray, layout: _BatchLayout, empty: float) -
 
 
 def _with_grounds(parts: BoxFrames, lowest: np.ndarray, layout: _BatchLayout, config: ContactConfig) -> BoxFrames:
-    """All shapes' frames in the global layout, each shape's ground box after its parts
-    (``with_ground`` of every shape at once)."""
+    """All shapes' frames in the global layout, each shape's ground box after its parts: under
+    the shape's mean centre, its top ``ground_tol - contact_tol`` above the shape's lowest point."""
     g = config.ground_extent
     mean = _per_shape(np.add, parts.centers, layout, 0.0) / np.maximum(layout.sizes, 1)[:, None]
     top = _per_shape(np.minimum, lowest, layout, 0.0) + config.ground_tol - config.contact_tol
