@@ -68,6 +68,22 @@ def pick_chairs(n_distinct: int, seed: int, max_tries: int = 3000) -> list:
     return [tree for _, _, tree in scored[:n_distinct]]
 
 
+def bench_batch(batch_size: int, feature_size: int, distinct: int, seed: int):
+    """``(chairs, model config, spec, batch)``: ``distinct`` reference-like chairs repeated to a
+    float32 batch of ``batch_size``, and the default model at ``feature_size``."""
+    from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
+    from jaxstruct.data.semantics import load_semantics
+    from jaxstruct.model.config import ModelConfig
+    from jaxstruct.train.physics_loss import as_model_batch
+
+    chairs = pick_chairs(distinct, seed)
+    trees = [chairs[i % len(chairs)] for i in range(batch_size)]
+    sem = load_semantics()
+    config = ModelConfig(feature_size=feature_size, hidden_size=feature_size, n_semantics=sem.n_semantics)
+    spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
+    return chairs, config, spec, as_model_batch(trees_to_batch(trees, spec, sem))
+
+
 def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, distinct: int = 8,
             seed: int = 0) -> dict:
     """The benchmark's figures as a dict (see the module docstring)."""
@@ -75,18 +91,10 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
     import numpy as np
 
     from jaxstruct.compile_cache import compile_cache_at
-    from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
-    from jaxstruct.data.semantics import load_semantics
-    from jaxstruct.model.config import ModelConfig
     from jaxstruct.shape import count_nodes
     from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step
 
-    chairs = pick_chairs(distinct, seed)
-    trees = [chairs[i % len(chairs)] for i in range(batch_size)]
-    sem = load_semantics()
-    config = ModelConfig(feature_size=feature_size, hidden_size=feature_size, n_semantics=sem.n_semantics)
-    spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
-    batch = trees_to_batch(trees, spec, sem)
+    chairs, config, spec, batch = bench_batch(batch_size, feature_size, distinct, seed)
     optimizer = make_optimizer()
     state = init_train_state(jax.random.key(0), config, optimizer)
     train_step = make_train_step(config, optimizer)
@@ -173,20 +181,12 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     import jax
     import numpy as np
 
-    from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
-    from jaxstruct.data.semantics import load_semantics
-    from jaxstruct.model.config import ModelConfig
     from jaxstruct.shape import leaf_boxes
     from jaxstruct.train import physics_loss as pl
     from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step, step_keys
 
     pl.enable_float64()
-    chairs = pick_chairs(distinct, seed)
-    trees = [chairs[i % len(chairs)] for i in range(batch_size)]
-    sem = load_semantics()
-    config = ModelConfig(feature_size=feature_size, hidden_size=feature_size, n_semantics=sem.n_semantics)
-    spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
-    batch = pl.as_model_batch(trees_to_batch(trees, spec, sem))
+    chairs, config, _, batch = bench_batch(batch_size, feature_size, distinct, seed)
     max_parts = pl.part_bucket(max(len(leaf_boxes(t)) for t in chairs))
     settings = pl.PhysicsLossSettings(decoding=decoding, max_parts=max_parts, max_vertices=12 * max_parts)
     physics = pl.PhysicsLoss(settings, config)

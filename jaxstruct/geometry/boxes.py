@@ -40,10 +40,15 @@ def corners(frames: BoxFrames) -> np.ndarray:
 
 
 def projection_intervals(frames: BoxFrames, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(lo, hi)`` of each box projected on unit ``direction`` (3,), each shape (N,)."""
-    mid = frames.centers @ direction
-    radius = np.sum(frames.half_sizes * np.abs(np.einsum("nik,i->nk", frames.axes, direction)), axis=1)
-    return mid - radius, mid + radius
+    """``(lo, hi)`` of each box projected on unit directions: ``direction`` (3,) or one per box
+    (N, 3) gives (N,) each; D per box (N, D, 3) gives (N, D) each."""
+    d = np.asarray(direction, dtype=float)
+    single = d.ndim < 3
+    d = np.broadcast_to(d, (len(frames.centers), 3))[:, None, :] if single else d  # (N, D, 3)
+    mid = np.einsum("ni,ndi->nd", frames.centers, d)
+    radius = np.einsum("nk,ndk->nd", frames.half_sizes, np.abs(np.einsum("nik,ndi->ndk", frames.axes, d)))
+    lo, hi = mid - radius, mid + radius
+    return (lo[:, 0], hi[:, 0]) if single else (lo, hi)
 
 
 def face_planes(frames: BoxFrames, inflate: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -66,22 +71,20 @@ def aabb(frames: BoxFrames) -> tuple[np.ndarray, np.ndarray]:
 
 
 def candidate_pairs(frames: BoxFrames, tol: float) -> np.ndarray:
-    """Pairs ``(i, j)``, i < j, whose boxes are within ``tol`` of each other: shape (M, 2).
-
-    An axis-aligned broad phase, then the 15-axis separating-axis test on what is left.
-    """
-    pairs = broad_phase_pairs(frames, tol)
-    if len(pairs) == 0:
-        return pairs
-    return pairs[separating_gap(frames, pairs[:, 0], pairs[:, 1]) <= tol]
-
-
-def broad_phase_pairs(frames: BoxFrames, tol: float) -> np.ndarray:
-    """Pairs ``(i, j)``, i < j, whose axis-aligned bounds are within ``tol``: shape (M, 2)."""
-    lo, hi = aabb(frames)
+    """Pairs ``(i, j)``, i < j, whose boxes are within ``tol`` of each other: shape (M, 2)."""
     i, j = np.triu_indices(len(frames.centers), k=1)
-    overlap = np.all((lo[i] <= hi[j] + tol) & (lo[j] <= hi[i] + tol), axis=1)
-    return np.stack([i[overlap], j[overlap]], axis=1).astype(np.int64)
+    near = within_tolerance(frames, i, j, tol)
+    return np.stack([i[near], j[near]], axis=1).astype(np.int64)
+
+
+def within_tolerance(frames: BoxFrames, i: np.ndarray, j: np.ndarray, tol: float) -> np.ndarray:
+    """Whether boxes i and j (M,) each are within ``tol`` of each other, (M,) bool: an
+    axis-aligned broad phase, then the 15-axis separating-axis test on what is left."""
+    lo, hi = aabb(frames)
+    near = np.all((lo[i] <= hi[j] + tol) & (lo[j] <= hi[i] + tol), axis=1)
+    if near.any():
+        near[near] = separating_gap(frames, i[near], j[near]) <= tol
+    return near
 
 
 def separating_gap(frames: BoxFrames, i: np.ndarray, j: np.ndarray) -> np.ndarray:

@@ -26,7 +26,8 @@ from typing import NamedTuple
 import manifold3d
 import numpy as np
 
-from jaxstruct.geometry.boxes import BoxFrames, aabb, box_frames, corners, face_planes, separating_gap
+from jaxstruct.geometry.boxes import (BoxFrames, box_frames, corners, face_planes, projection_intervals,
+                                      within_tolerance)
 
 
 class ContactConfig(NamedTuple):
@@ -188,11 +189,7 @@ def _candidate_pairs(parts: BoxFrames, lowest: np.ndarray, layout: _BatchLayout,
     (both over all shapes at once), then its parts that rest on its ground."""
     within = [_upper_pairs(int(n)) + start for n, start in zip(layout.sizes, layout.starts)]
     i, j = np.concatenate(within).T if within else (np.zeros(0, np.int64), np.zeros(0, np.int64))
-    lo, hi = aabb(parts)
-    tol = config.contact_tol
-    near = np.all((lo[i] <= hi[j] + tol) & (lo[j] <= hi[i] + tol), axis=1)
-    i, j = i[near], j[near]
-    touching = separating_gap(parts, i, j) <= tol if len(i) else np.zeros(0, bool)
+    touching = within_tolerance(parts, i, j, config.contact_tol)
     part_pairs = np.stack([layout.part_index[i[touching]], layout.part_index[j[touching]]], axis=1)
     shape_lowest = _per_shape(np.minimum, lowest, layout, 0.0)
     resting = np.flatnonzero(lowest < shape_lowest[layout.shape_id] + config.ground_tol)
@@ -214,8 +211,8 @@ def _pair_interfaces(frames, ranks, is_ground, pairs, config):
     normals, offsets = face_planes(frames, config.contact_tol / 2)
     owner, axis, sign = _normal_axes(frames, ranks, pairs, is_ground)
     u = frames.axes[owner, :, axis]  # (M, 3)
-    lo_a, hi_a = _intervals(frames, pairs[:, 0], u)
-    lo_b, hi_b = _intervals(frames, pairs[:, 1], u)
+    lo_a, hi_a = projection_intervals(_subset(frames, pairs[:, 0]), u)
+    lo_b, hi_b = projection_intervals(_subset(frames, pairs[:, 1]), u)
     height = (np.maximum(lo_a, lo_b) + np.minimum(hi_a, hi_b)) / 2
     e1 = frames.axes[owner, :, (axis + 1) % 3]
     e2 = frames.axes[owner, :, (axis + 2) % 3]
@@ -239,11 +236,8 @@ def _pair_interfaces(frames, ranks, is_ground, pairs, config):
             for m, p, x in zip(kept, planes, np.split(positions, np.cumsum(counts)[:-1]))]
 
 
-def _intervals(frames: BoxFrames, box: np.ndarray, direction: np.ndarray):
-    """Projections ``(lo, hi)`` (M,) of boxes ``box`` (M,) on unit directions (M, 3)."""
-    mid = np.einsum("mi,mi->m", frames.centers[box], direction)
-    radius = np.sum(frames.half_sizes[box] * np.abs(np.einsum("mik,mi->mk", frames.axes[box], direction)), axis=1)
-    return mid - radius, mid + radius
+def _subset(frames: BoxFrames, box: np.ndarray) -> BoxFrames:
+    return BoxFrames(frames.centers[box], frames.half_sizes[box], frames.axes[box])
 
 
 def _normal_axes(frames: BoxFrames, ranks: np.ndarray, pairs: np.ndarray, is_ground: np.ndarray):
@@ -254,13 +248,7 @@ def _normal_axes(frames: BoxFrames, ranks: np.ndarray, pairs: np.ndarray, is_gro
     a, b = pairs[:, 0], pairs[:, 1]
     directions = np.concatenate([frames.axes[a].transpose(0, 2, 1), frames.axes[b].transpose(0, 2, 1)], axis=1)  # (M, 6, 3)
 
-    def interval(box):
-        mid = np.einsum("mi,mdi->md", frames.centers[box], directions)
-        radius = np.einsum("mk,mdk->md", frames.half_sizes[box],
-                           np.abs(np.einsum("mik,mdi->mdk", frames.axes[box], directions)))
-        return mid - radius, mid + radius
-
-    (lo_a, hi_a), (lo_b, hi_b) = interval(a), interval(b)
+    (lo_a, hi_a), (lo_b, hi_b) = (projection_intervals(_subset(frames, box), directions) for box in (a, b))
     push_plus, push_minus = hi_a - lo_b, hi_b - lo_a  # move b along +u / -u
     depth = np.round(np.minimum(push_plus, push_minus), 12)
     box_of = np.concatenate([np.repeat(a[:, None], 3, 1), np.repeat(b[:, None], 3, 1)], axis=1)  # (M, 6)
@@ -289,7 +277,8 @@ def _box_sections_2d(frames: BoxFrames, box: np.ndarray, u, height, e1, e2, grow
     """Where the plane ``u·x = height`` cuts each box ``box`` (M,) grown by ``grow / 2`` a side:
     the cut points of its edges in the plane's (e1, e2) coordinates, (M, 20, 2), and which of
     them are real, (M, 20) bool (12 edge crossings, then 8 corners lying on the plane)."""
-    grown = BoxFrames(frames.centers[box], frames.half_sizes[box] + grow / 2, frames.axes[box])
+    chosen = _subset(frames, box)
+    grown = chosen._replace(half_sizes=chosen.half_sizes + grow / 2)
     points = corners(grown)  # (M, 8, 3)
     side = np.einsum("mki,mi->mk", points, u) - height[:, None]  # (M, 8)
     si, sj = side[:, _BOX_EDGES[:, 0]], side[:, _BOX_EDGES[:, 1]]

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from jaxstruct.geometry.interfaces import ContactConfig, Interfaces
+from jaxstruct.geometry.interfaces import ContactConfig, Interfaces, compute_interfaces
 
 
 class ContactStructure(NamedTuple):
@@ -89,10 +89,7 @@ def pad_structure(interfaces: Interfaces, n_parts: int, n_verts: int) -> Contact
 def empty_structure(n_parts: int, n_verts: int) -> ContactStructure:
     """A padded structure with no part and no vertex (a shape left out of the physics): its
     MOI and Hover Penalty are 0 with finite gradients."""
-    none = np.zeros(n_verts, np.int32)
-    return ContactStructure(part_mask=np.zeros(n_parts, bool), grounded=np.zeros(n_parts, bool),
-                            mask=np.zeros(n_verts, bool), part_a=none, part_b=none, owner=none,
-                            other=none, axis=none, sign=np.ones(n_verts), planes=np.zeros((n_verts, 2, 2), np.int32))
+    return pad_structure(compute_interfaces(np.zeros((0, 12))), n_parts, n_verts)
 
 
 def per_part(x: np.ndarray, n_parts: int, fill) -> np.ndarray:
