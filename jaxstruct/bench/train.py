@@ -30,8 +30,8 @@ TARGET_PHYSICS_OVERHEAD = 1.3   # step with MOI + HP over step without (issue: t
 def add_arguments(parser) -> None:
     parser.add_argument("--physics", action="store_true",
                         help="also time the step with MOI + Hover Penalty in the loss: the overhead and its split")
-    parser.add_argument("--decoding", default="prior", choices=("teacher_forced", "prior", "both"),
-                        help="--physics: which leaf boxes the physics scores (default prior)")
+    parser.add_argument("--decoding", default="teacher_forced", choices=("teacher_forced", "prior", "both"),
+                        help="--physics: which leaf boxes the physics scores (default teacher_forced, as physics.decoding)")
     parser.add_argument("--pretrain-steps", type=int, default=150,
                         help="--physics: baseline steps before timing, so the boxes look like chairs (default 150)")
     parser.add_argument("--steps", type=int, default=10, help="timed steps after compilation (default 10)")
@@ -166,7 +166,7 @@ def _mean_time(fn, repeats: int) -> float:
 
 
 def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 10, distinct: int = 8,
-                    seed: int = 0, decoding: str = "prior", pretrain_steps: int = 150) -> dict:
+                    seed: int = 0, decoding: str = "teacher_forced", pretrain_steps: int = 150) -> dict:
     """Step time with MOI + HP in the loss over the step without, same batch, same process.
 
     The baseline trains ``pretrain_steps`` steps first (the last ``steps`` timed) so that the
