@@ -11,6 +11,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from jaxstruct.frames import box_rotations
+
 EDGE_TYPES = ("ADJ", "ROT_SYM", "TRANS_SYM", "REF_SYM")
 
 
@@ -96,11 +98,7 @@ def count_nodes(root: Node) -> int:
 def box_frame(box: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(center (3,), size (3,), rotation (3, 3))``; rotation columns are the unit box axes."""
     box = np.asarray(box, dtype=np.float64)
-    x = box[6:9] / np.linalg.norm(box[6:9])
-    y = box[9:12] - np.dot(box[9:12], x) * x
-    y = y / np.linalg.norm(y)
-    z = np.cross(x, y)
-    return box[0:3], box[3:6], np.stack([x, y, z], axis=1)
+    return box[0:3], box[3:6], box_rotations(box)
 
 
 def box_corners(box: np.ndarray) -> np.ndarray:

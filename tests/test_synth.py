@@ -18,7 +18,7 @@ from jaxstruct.geometry.boxes import box_frames, corners
 from jaxstruct.io import ShapeError, dumps_shape, load_shape, loads_shape, save_shape
 from jaxstruct.shape import box_frame, iter_leaves, iter_nodes, leaf_boxes, leaf_labels
 
-SEMANTICS = Path(synth.__file__).with_name("chair_part_semantics.txt")
+SEMANTICS = Path(synth.__file__).parent.parent / "chair_part_semantics.txt"
 N_SEEDS = 50
 GROUND_LABELS = {"leg", "wheel", "pedestal"}  # a regular base's legs; star legs have casters
 

@@ -24,6 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
+from jaxstruct.frames import box_rotations
 from jaxstruct.shape import Node, count_nodes, iter_leaves, iter_nodes, leaf_boxes
 
 DEFAULT_POINTS = 2048  # StructureNet's utils.sample_pc default
@@ -32,34 +33,10 @@ DEFAULT_POINTS = 2048  # StructureNet's utils.sample_pc default
 # ----------------------------------------------------------------------------- box geometry
 
 def box_frames(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised ``shape.box_frame``.
-
-    boxes: (B, 12) → centers (B, 3), sizes (B, 3) (absolute values), rotations (B, 3, 3) whose
-    columns are the orthonormal box axes (x, y re-orthogonalised, z = x × y).
-    """
+    """boxes: (B, 12) → centers (B, 3), full sizes (B, 3) (absolute values, as decoded boxes may
+    carry signs), rotations (B, 3, 3) from ``frames.box_rotations``."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 12)
-    x = _unit(boxes[:, 6:9], fallback=(1.0, 0.0, 0.0))
-    y = boxes[:, 9:12] - np.sum(boxes[:, 9:12] * x, axis=1, keepdims=True) * x
-    y = _unit(y, fallback=None, reference=x)
-    z = np.cross(x, y)
-    return boxes[:, 0:3], np.abs(boxes[:, 3:6]), np.stack([x, y, z], axis=-1)
-
-
-def _unit(v: np.ndarray, fallback, reference: np.ndarray | None = None) -> np.ndarray:
-    """Rows of v (N, 3) scaled to unit length; zero rows get ``fallback`` or, when it is None,
-    any unit vector orthogonal to the matching row of ``reference``."""
-    norms = np.linalg.norm(v, axis=1, keepdims=True)
-    bad = norms[:, 0] < 1e-12
-    out = v / np.where(bad[:, None], 1.0, norms)
-    if np.any(bad):
-        if fallback is not None:
-            out[bad] = fallback
-        else:
-            ref = reference[bad]
-            trial = np.where(np.abs(ref[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-            ortho = trial - np.sum(trial * ref, axis=1, keepdims=True) * ref
-            out[bad] = ortho / np.linalg.norm(ortho, axis=1, keepdims=True)
-    return out
+    return boxes[:, 0:3], np.abs(boxes[:, 3:6]), box_rotations(boxes)
 
 
 def box_face_areas(sizes: np.ndarray) -> np.ndarray:

@@ -6,6 +6,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxstruct.frames import box_rotations
+
 
 class BoxFrames(NamedTuple):
     """Boxes as frames; N boxes.
@@ -25,11 +27,7 @@ class BoxFrames(NamedTuple):
 def box_frames(boxes: np.ndarray) -> BoxFrames:
     """Frames of boxes (N, 12): axes orthonormalised (x, then y made orthogonal, z = x × y)."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 12)
-    x = boxes[:, 6:9] / np.linalg.norm(boxes[:, 6:9], axis=1, keepdims=True)
-    y = boxes[:, 9:12] - np.sum(boxes[:, 9:12] * x, axis=1, keepdims=True) * x
-    y = y / np.linalg.norm(y, axis=1, keepdims=True)
-    z = np.cross(x, y)
-    return BoxFrames(boxes[:, 0:3].copy(), boxes[:, 3:6] / 2, np.stack([x, y, z], axis=2))
+    return BoxFrames(boxes[:, 0:3].copy(), boxes[:, 3:6] / 2, box_rotations(boxes))
 
 
 def corners(frames: BoxFrames) -> np.ndarray:

@@ -10,6 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxstruct.frames import box_rotations_jax
+
 _EPS = 1e-12
 GRID = 5  # samples per face edge: StructureNet's cube.pts has 6 faces x 5 x 5 = 150 points
 
@@ -43,29 +45,16 @@ def rotate_points(mat: jax.Array, points: jax.Array) -> jax.Array:
     return rotate(mat[..., None, :, :], points)
 
 
-def _unit(v: jax.Array) -> jax.Array:
-    """v / |v| with a finite gradient at 0 (padding boxes are all zeros)."""
-    return v / jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True) + 1e-24)
-
-
-def box_rotation(box: jax.Array) -> jax.Array:
-    """(..., 12) -> (..., 3, 3) rotation whose columns are the unit x, y, z axes (Gram-Schmidt)."""
-    x = _unit(box[..., 6:9])
-    y = box[..., 9:12]
-    y = _unit(y - jnp.sum(y * x, axis=-1, keepdims=True) * x)
-    return jnp.stack([x, y, jnp.cross(x, y)], axis=-1)
-
-
 def canonical_box(box: jax.Array) -> jax.Array:
     """(..., 12) with orthonormal x, y axes."""
-    rot = box_rotation(box)
+    rot = box_rotations_jax(box)
     return jnp.concatenate([box[..., :6], rot[..., 0], rot[..., 1]], axis=-1)
 
 
 def box_points(box: jax.Array) -> jax.Array:
     """(..., 12) -> (..., 150, 3) surface samples of the box."""
     local = jnp.asarray(UNIT_CUBE) * box[..., None, 3:6]
-    return rotate_points(box_rotation(box), local) + box[..., None, 0:3]
+    return rotate_points(box_rotations_jax(box), local) + box[..., None, 0:3]
 
 
 def surface_weights(size: jax.Array) -> jax.Array:
@@ -88,7 +77,7 @@ def _nearest_sample(points: jax.Array, box: jax.Array, distance_only: bool = Fal
     the common (..., P)): the sample's coefficients a_k (its box-frame coordinate k is
     a_k * size_k) and the offsets point - sample; or (``distance_only``) just the
     distance² (..., P), without gradient."""
-    rot = box_rotation(box)
+    rot = box_rotations_jax(box)
     size = jnp.maximum(box[..., 3:6], 1e-9)
     coords = [points[..., i] for i in range(3)]
     axis = [[rot[..., None, i, k] for i in range(3)] for k in range(3)]  # axis[k][i]: (..., 1)
@@ -195,7 +184,7 @@ def _nearest_bwd(residuals, g):
     g_center = -jnp.stack([reduce_points(pull[i]) for i in range(3)], -1)
     g_rot = -moment * size[..., None, :]
     g_size = -jnp.sum(rot * moment, axis=-2) * (box[..., 3:6] > 1e-9)
-    _, rot_vjp = jax.vjp(box_rotation, box)
+    _, rot_vjp = jax.vjp(box_rotations_jax, box)
     g_box = rot_vjp(g_rot)[0]
     g_box = g_box.at[..., 0:3].add(g_center).at[..., 3:6].add(g_size)
     return g_p, g_box
@@ -214,7 +203,7 @@ def map_box(affine: jax.Array, box: jax.Array) -> jax.Array:
 
     The box's sample set maps onto the image's (the grid is symmetric per axis).
     """
-    rot = box_rotation(box)
+    rot = box_rotations_jax(box)
     lin = affine[..., :3]
     center = rotate(lin, box[..., 0:3]) + affine[..., 3]
     x, y = rotate(lin, rot[..., 0]), rotate(lin, rot[..., 1])
@@ -250,8 +239,8 @@ def anchor_distance(pred: jax.Array, gt: jax.Array) -> jax.Array:
     Invariant to the box symmetries (axis sign flips and permutations).
     """
     anchors = jnp.asarray(ANCHORS)
-    a_gt = rotate_points(box_rotation(gt), anchors)
-    a_pred = rotate_points(box_rotation(pred), anchors)
+    a_gt = rotate_points(box_rotations_jax(gt), anchors)
+    a_pred = rotate_points(box_rotations_jax(pred), anchors)
     d = squared_distances(a_gt, a_pred)
     return (jnp.mean(jnp.min(d, -1), -1) + jnp.mean(jnp.min(d, -2), -1)) / 2
 
@@ -306,7 +295,7 @@ def _rotation_about_axis(rot: jax.Array, ca: jax.Array, cb: jax.Array) -> jax.Ar
 
 def _rotational_map(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
     """Best pure rotation taking box a onto box b over the 4 proper axis-sign matchings."""
-    ra, rb = box_rotation(box_a), box_rotation(box_b)
+    ra, rb = box_rotations_jax(box_a), box_rotations_jax(box_b)
     signs = jnp.asarray([[1, 1, 1], [-1, -1, 1], [-1, 1, -1], [1, -1, -1]], jnp.float32)
     cand_rot = jnp.einsum("...ij,kj,...lj->...kil", rb, signs, ra)  # Rb diag(s) Raᵀ, (..., 4, 3, 3)
     ca, cb = box_a[..., None, 0:3], box_b[..., None, 0:3]

@@ -14,6 +14,7 @@ import numpy as np
 
 from jaxstruct.data.batch import TreeBatch
 from jaxstruct.data.semantics import Semantics, load_semantics
+from jaxstruct.frames import box_rotations
 from jaxstruct.model import decoder as dec
 from jaxstruct.model import encoder as enc
 from jaxstruct.model.config import ModelConfig
@@ -122,12 +123,8 @@ def decode(params: dict, z: jax.Array, config: ModelConfig) -> DecodedBatch:
 def _host_box(box: np.ndarray) -> np.ndarray:
     """A float64 box with positive size and exactly orthonormal axes."""
     box = np.asarray(box, np.float64)
-    x = box[6:9] / max(np.linalg.norm(box[6:9]), 1e-12)
-    y = box[9:12] - np.dot(box[9:12], x) * x
-    if np.linalg.norm(y) < 1e-9:  # degenerate second axis: any perpendicular will do
-        y = np.cross(x, [1.0, 0.0, 0.0] if abs(x[0]) < 0.9 else [0.0, 1.0, 0.0])
-    y = y / np.linalg.norm(y)
-    return np.concatenate([box[0:3], np.maximum(box[3:6], 1e-6), x, y])
+    rotation = box_rotations(box)
+    return np.concatenate([box[0:3], np.maximum(box[3:6], 1e-6), rotation[:, 0], rotation[:, 1]])
 
 
 def decoded_to_trees(decoded: DecodedBatch, sem: Semantics) -> list[Node]:
