@@ -3,7 +3,7 @@
 
 ``load_config(path, overrides)`` reads a file (any subset of keys; the rest take the defaults
 below, which are ``configs/synthetic_chair.yaml``; ``extends: NAME`` starts from the file NAME
-beside it), applies ``section.key=value`` overrides
+beside it, else from the shipped config NAME), applies ``section.key=value`` overrides
 (values parsed as YAML scalars or flow lists), and checks every key and type. Mistakes raise
 ``ConfigError`` whose message is one line naming the file (or the override) and the key.
 
@@ -295,7 +295,10 @@ def _read_with_base(source: str, chain: tuple[str, ...]) -> Any:
     name = data.pop("extends")
     if not isinstance(name, str) or not name:
         raise ConfigError(f"{source}: 'extends' must name a config file beside it (got {name!r})")
-    parent = os.path.join(os.path.dirname(source), name if name.endswith((".yaml", ".yml")) else f"{name}.yaml")
+    parent = os.path.join(os.path.dirname(source), _yaml_file_name(name))
+    shipped = shipped_config_path(name) if _is_bare_name(name) else None
+    if not os.path.exists(parent) and shipped is not None and os.path.exists(shipped):
+        parent = shipped  # a config of one's own may extend a shipped one by name
     if os.path.abspath(parent) in [os.path.abspath(c) for c in chain + (source,)]:
         raise ConfigError(f"{source}: 'extends: {name}' makes a cycle")
     merged = _read_with_base(parent, chain + (source,)) or {}
@@ -310,14 +313,37 @@ def _read_with_base(source: str, chain: tuple[str, ...]) -> Any:
     return merged
 
 
+def config_dir() -> str:
+    """The directory of the shipped configs: ``jaxstruct/configs/`` in an installed wheel, else the
+    top-level ``configs/`` beside the package (an editable install or a source checkout; the wheel
+    is built from that directory, so there is one copy)."""
+    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    installed = os.path.join(package, "configs")
+    return installed if os.path.isdir(installed) else os.path.join(os.path.dirname(package), "configs")
+
+
+def _yaml_file_name(name: str) -> str:
+    return name if name.endswith((".yaml", ".yml")) else f"{name}.yaml"
+
+
+def _is_bare_name(name: str) -> bool:
+    return bool(name) and os.sep not in name and not (os.altsep and os.altsep in name)
+
+
+def shipped_config_path(name: str) -> str:
+    """``config_dir()/NAME.yaml`` for a bare name such as ``smoke`` (``.yaml`` optional)."""
+    return os.path.join(config_dir(), _yaml_file_name(name))
+
+
 def resolve_config_path(name_or_path: str, search_dir: str = "configs") -> str:
-    """A config path; a bare name such as ``smoke`` also finds ``configs/smoke.yaml``."""
-    if os.path.exists(name_or_path):
+    """A config path, from any working directory: an existing file as given; for a bare name such
+    as ``smoke``, ``search_dir/smoke.yaml`` when it exists (relative to the working directory),
+    else the shipped ``config_dir()/smoke.yaml``. A bare name found nowhere gives the shipped path,
+    so that loading it names where it was looked for; any other missing path comes back as given."""
+    if os.path.exists(name_or_path) or not _is_bare_name(name_or_path):
         return name_or_path
-    candidate = os.path.join(search_dir, f"{name_or_path}.yaml")
-    if os.sep not in name_or_path and os.path.exists(candidate):
-        return candidate
-    return name_or_path
+    candidate = os.path.join(search_dir, _yaml_file_name(name_or_path))
+    return candidate if os.path.exists(candidate) else shipped_config_path(name_or_path)
 
 
 def save_config(config: RunConfig, path: str | os.PathLike) -> None:
