@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import importlib
 
-_BENCHES = {"moi": "batched MOI + gradient vs the seed paper's scipy solver",
-            "train": "jitted StructureNet train step: cold and warm compile time, steps/s, shapes/s"}
+_BENCHES = {"moi": "batched MOI, with and without its gradient, vs the seed paper's scipy solver (in-run)",
+            "train": "jitted StructureNet train step: cold and warm compile time, steps/s, shapes/s "
+                     "(vs a recorded PyTorch figure)"}
 
 
 def register(sub) -> None:
-    parser = sub.add_parser("bench", help="speed benchmarks with in-run baselines")
+    parser = sub.add_parser("bench", help="speed benchmarks against baselines (moi: measured in-run; "
+                                          "train: a recorded PyTorch figure)")
     benches = parser.add_subparsers(dest="bench", required=True)
     for name, help_text in _BENCHES.items():
         p = benches.add_parser(name, help=help_text)

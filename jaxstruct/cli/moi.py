@@ -6,6 +6,7 @@ import json
 import sys
 
 from jaxstruct.io import ShapeError, load_shape
+from jaxstruct.physics.force_model import FRICTION_COEFFICIENT
 
 
 def register(sub) -> None:
@@ -14,7 +15,8 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON array")
     p.add_argument("--grad", action="store_true",
                    help="add d(moi + hover_penalty)/d(leaf box), 12 floats per leaf, depth-first order")
-    p.add_argument("--alpha", type=float, default=0.7, help="friction coefficient (default 0.7)")
+    p.add_argument("--alpha", type=float, default=FRICTION_COEFFICIENT,
+                   help=f"friction coefficient (default {FRICTION_COEFFICIENT})")
     p.add_argument("--contact-tol", type=float, default=None, help="contact tolerance (shape units)")
     p.add_argument("--ground-tol", type=float, default=None, help="ground tolerance (shape units)")
     p.set_defaults(handler=run)

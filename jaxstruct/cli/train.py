@@ -12,7 +12,7 @@ def register(sub) -> None:
         description="Train StructureNet's box VAE. The run directory gets config.yaml, metrics.csv, "
                     "checkpoints/ and summary.json; --resume continues a stopped run exactly.")
     parser.add_argument("--config", metavar="FILE",
-                        help="YAML config (a bare name such as smoke also finds configs/NAME.yaml); "
+                        help="YAML config (a bare name such as smoke finds ./configs/NAME.yaml, then the shipped config); "
                              "default: the embedded synthetic_chair config, or the run's config.yaml with --resume")
     parser.add_argument("--out", metavar="RUN_DIR", help="run directory (default: runs/CONFIG_NAME)")
     parser.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its newest checkpoint")

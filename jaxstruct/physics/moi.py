@@ -13,9 +13,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxstruct.geometry.interfaces import ContactConfig
-from jaxstruct.physics.solver import (BatchSchedule, DualProblem, Relaxation, dual_objective, primal_from_dual,
-                                      pyramid_generators, solve_dual, solve_dual_batch)
-from jaxstruct.physics.system import ContactStructure, ForceSystem, force_system
+from jaxstruct.physics.solver import (BatchSchedule, Relaxation, dual_objective, dual_problem, primal_from_dual,
+                                      solve_dual, solve_dual_batch)
+from jaxstruct.physics.system import ContactStructure, force_system
 
 
 class PhysicsConfig(NamedTuple):
@@ -42,40 +42,6 @@ class PhysicsResult(NamedTuple):
     compression: jnp.ndarray
     tension: jnp.ndarray
     friction: jnp.ndarray
-
-
-def _scales(system: ForceSystem):
-    """Total weight W and length scale L of the active parts (both differentiable)."""
-    active = system.part_active
-    weight = jnp.sum(jnp.where(active, system.weights, 0.0))
-    n = jnp.maximum(jnp.sum(active), 1)
-    mean = jnp.sum(jnp.where(active[:, None], system.centroids, 0.0), axis=0) / n
-    spread = jnp.sum(jnp.where(active, jnp.sum((system.centroids - mean) ** 2, axis=1), 0.0)) / n
-    size = jnp.sum(jnp.where(active, jnp.cbrt(jnp.maximum(system.weights, 1e-30)), 0.0)) / n
-    # no active part (nothing grounded, or a padding shape): unit scales keep the solve finite
-    length = jnp.sqrt(jnp.where(jnp.any(active), spread + size**2, 1.0))
-    return jnp.maximum(weight, 1e-30), length
-
-
-def dual_problem(system: ForceSystem, relax: Relaxation) -> tuple[DualProblem, jnp.ndarray, jnp.ndarray]:
-    """The normalised dual of a force system, with its weight and length scales."""
-    weight, length = _scales(system)
-    centroids_ext = jnp.concatenate([system.centroids, jnp.zeros((1, 3), system.centroids.dtype)])
-    n_parts = system.centroids.shape[0]
-
-    def arm(part):
-        r = (system.vertices - centroids_ext[part]) / length
-        return jnp.where((part < n_parts)[:, None], r, 0.0)
-
-    q_inv = jnp.array([1 / relax.regularization] * 4 + [0.5], system.vertices.dtype)
-    curvature = jnp.where(system.vert_mask[:, None], q_inv[None, :], 0.0)
-    gravity_force = jnp.where(system.part_active, -system.weights / weight, 0.0)
-    gravity = jnp.zeros((n_parts, 6), system.vertices.dtype).at[:, 1].set(gravity_force)
-    problem = DualProblem(generators=pyramid_generators(system.normals, system.tangents, relax.alpha),
-                          arm_a=arm(system.part_a), arm_b=arm(system.part_b),
-                          part_a=system.part_a, part_b=system.part_b, curvature=curvature,
-                          gravity=gravity, penalty=jnp.asarray(relax.penalty, system.vertices.dtype))
-    return problem, weight, length
 
 
 def hover_penalty(centroids: jnp.ndarray, part_mask: jnp.ndarray, grounded: jnp.ndarray) -> jnp.ndarray:

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.geometry.interfaces import Interfaces, compute_interfaces_batch
+from jaxstruct.physics.force_model import ForceSystem
 from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, physics_loss, shape_physics
 from jaxstruct.physics.system import ContactStructure, force_system, pad_boxes, pad_structure
 
@@ -37,7 +38,9 @@ class ShapeScore(NamedTuple):
     grad: np.ndarray | None  # (P, 12): d(moi + hover_penalty) / d(leaf box)
 
 
-class Bucket(NamedTuple):
+class BucketSizes(NamedTuple):
+    """The padded sizes of one physics bucket: every shape in it is padded to these."""
+
     n_parts: int
     n_verts: int
 
@@ -50,13 +53,13 @@ def _round_up(n: int, smallest: int) -> int:
     return size
 
 
-def bucket_for(n_parts: int, n_verts: int) -> Bucket:
+def bucket_for(n_parts: int, n_verts: int) -> BucketSizes:
     """Padded sizes for a shape: parts in 8, 12, 16, 24, 32, 48, 64, ...; at least 8 vertices a part."""
     parts = _round_up(n_parts, 8)
-    return Bucket(parts, max(8 * parts, _round_up(n_verts, 64)))
+    return BucketSizes(parts, max(8 * parts, _round_up(n_verts, 64)))
 
 
-def stack_padded(boxes_list: list[np.ndarray], interfaces: list[Interfaces], bucket: Bucket):
+def stack_padded(boxes_list: list[np.ndarray], interfaces: list[Interfaces], bucket: BucketSizes):
     """Padded device arrays for shapes of one bucket: boxes (B, P, 12) and a ContactStructure
     with a leading batch axis."""
     boxes = np.stack([pad_boxes(b, bucket.n_parts) for b in boxes_list])
@@ -75,8 +78,8 @@ def compiled_physics(config: PhysicsConfig, with_grad: bool):
     return jax.jit(lambda b, s: (lambda out: (out[0][1], out[1]))(value_and_grad(b, s)))
 
 
-def group_by_bucket(interfaces: list[Interfaces]) -> dict[Bucket, list[int]]:
-    groups: dict[Bucket, list[int]] = {}
+def group_by_bucket(interfaces: list[Interfaces]) -> dict[BucketSizes, list[int]]:
+    groups: dict[BucketSizes, list[int]] = {}
     for i, f in enumerate(interfaces):
         groups.setdefault(bucket_for(f.n_parts, len(f.vert_iface)), []).append(i)
     return groups
@@ -111,11 +114,10 @@ def _score(result: PhysicsResult, row: int, interfaces: Interfaces, grad) -> Sha
                       grad=None if grad is None else grad[:n_parts])
 
 
-def host_force_system(boxes: np.ndarray, interfaces: Interfaces, config: PhysicsConfig = PhysicsConfig()):
-    """The same force system as numpy arrays for the scipy reference solvers
-    (``jaxstruct.physics.reference.ForceSystem``): active vertices only, ground = index P."""
-    from jaxstruct.physics.reference import ForceSystem as ReferenceSystem
-
+def host_force_system(boxes: np.ndarray, interfaces: Interfaces,
+                      config: PhysicsConfig = PhysicsConfig()) -> ForceSystem:
+    """The same force system as compact numpy arrays for the scipy reference solvers: active
+    vertices only (``vert_mask`` all True), P real parts, ground = index P."""
     bucket = bucket_for(interfaces.n_parts, len(interfaces.vert_iface))
     b, s = stack_padded([boxes], [interfaces], bucket)
     system = jax.tree.map(lambda x: np.asarray(x[0]), jax.vmap(
@@ -125,7 +127,8 @@ def host_force_system(boxes: np.ndarray, interfaces: Interfaces, config: Physics
     ground = lambda idx: np.where(idx == bucket.n_parts, p, idx)  # noqa: E731
     active = system.part_active[:p]
     # inactive (hovering) parts keep their rows but weigh nothing: they get no equations to meet
-    return ReferenceSystem(vertices=system.vertices[keep], normals=system.normals[keep],
-                           tangents=system.tangents[keep], part_a=ground(system.part_a[keep]),
-                           part_b=ground(system.part_b[keep]), centroids=system.centroids[:p],
-                           weights=np.where(active, system.weights[:p], 0.0))
+    return ForceSystem(vertices=system.vertices[keep], normals=system.normals[keep],
+                       tangents=system.tangents[keep], part_a=ground(system.part_a[keep]),
+                       part_b=ground(system.part_b[keep]), centroids=system.centroids[:p],
+                       weights=np.where(active, system.weights[:p], 0.0),
+                       vert_mask=np.ones(int(keep.sum()), dtype=bool), part_active=active)

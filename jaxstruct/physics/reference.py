@@ -1,8 +1,9 @@
 """Host reference solvers for the Measure of Infeasibility (MOI): the seed paper's method and an exact QP.
 
-The force system (Whiting et al. 2009, as used by Koch et al. 2021): every interface vertex ``i``
-carries four scalars ``(c, s, f1, f2)``: compression ``c >= 0`` and tension ``s >= 0`` along the
-interface normal ``n`` and two tangential components along ``t1, t2``. The force on ``part_b`` is
+The force system (Whiting et al. 2009, as used by Koch et al. 2021; a compact
+``force_model.ForceSystem``, every vertex taking part): every interface vertex ``i`` carries four
+scalars ``(c, s, f1, f2)``: compression ``c >= 0`` and tension ``s >= 0`` along the interface
+normal ``n`` and two tangential components along ``t1, t2``. The force on ``part_b`` is
 ``(c - s) n + f1 t1 + f2 t2``; the opposite force acts on ``part_a``. Friction is a pyramid,
 ``|f1| <= alpha c`` and ``|f2| <= alpha c``. Every non-ground part ``p`` is in static equilibrium
 under its weight ``(0, -w_p, 0)`` (y is up): 3 force rows and 3 torque rows about its centroid.
@@ -33,38 +34,11 @@ import numpy as np
 import scipy.optimize
 import scipy.sparse
 
-DEFAULT_ALPHA = 0.7
+from jaxstruct.physics.force_model import FRICTION_COEFFICIENT, ForceSystem
+
+DEFAULT_ALPHA = FRICTION_COEFFICIENT
 SEED_MAX_ITERATIONS = 1000  # the seed's options["max_iterations"] default
 FORCE_COMPONENTS = ("compression", "tension", "tangent1", "tangent2")
-
-
-class ForceSystem(NamedTuple):
-    """The contact force system of one shape. ``V`` vertices, ``P`` parts; part index ``P`` is the ground.
-
-    vertices  (V, 3)    interface vertex positions
-    normals   (V, 3)    unit normal of the vertex's interface, pointing from part_a into part_b
-    tangents  (V, 2, 3) two unit tangents orthogonal to the normal (and to each other)
-    part_a    (V,) int  part on the normal's tail side, in [0, P]
-    part_b    (V,) int  part on the normal's head side, in [0, P]
-    centroids (P, 3)    part centres of mass
-    weights   (P,)      part weights (volume at density 1); gravity is -y
-    """
-
-    vertices: np.ndarray
-    normals: np.ndarray
-    tangents: np.ndarray
-    part_a: np.ndarray
-    part_b: np.ndarray
-    centroids: np.ndarray
-    weights: np.ndarray
-
-    @property
-    def n_vertices(self) -> int:
-        return int(self.vertices.shape[0])
-
-    @property
-    def n_parts(self) -> int:
-        return int(self.centroids.shape[0])
 
 
 class ReferenceResult(NamedTuple):
@@ -101,7 +75,8 @@ def tangent_frames(normals: np.ndarray) -> np.ndarray:
 
 def make_force_system(vertices, normals, part_a, part_b, centroids, weights,
                       tangents=None) -> ForceSystem:
-    """A validated ``ForceSystem`` (float64 / int64 arrays); tangents default to ``tangent_frames``.
+    """A validated, compact ``ForceSystem`` (float64 / int64 arrays, every vertex and part taking
+    part); tangents default to ``tangent_frames``.
 
     Shapes as in ``ForceSystem``. Normals are normalised. Raises ``ValueError`` (one line) on
     inconsistent shapes, part indices outside ``[0, P]`` or a vertex joining a part to itself.
@@ -125,7 +100,9 @@ def make_force_system(vertices, normals, part_a, part_b, centroids, weights,
             raise ValueError(f"force system: {name} outside [0, {n_parts}] (index {n_parts} is the ground)")
     if np.any(part_a == part_b):
         raise ValueError("force system: a vertex joins a part to itself")
-    return ForceSystem(vertices, normals, tangents, part_a, part_b, centroids, weights)
+    return ForceSystem(vertices=vertices, normals=normals, tangents=tangents, centroids=centroids,
+                       weights=weights, part_a=part_a, part_b=part_b,
+                       vert_mask=np.ones(n_vertices, dtype=bool), part_active=np.ones(n_parts, dtype=bool))
 
 
 def force_directions(system: ForceSystem) -> np.ndarray:
@@ -136,7 +113,10 @@ def force_directions(system: ForceSystem) -> np.ndarray:
 
 def equilibrium_matrix(system: ForceSystem) -> scipy.sparse.csr_matrix:
     """``A``, shape ``(6 P, 4 V)``: rows ``6p..6p+2`` net force on part p, ``6p+3..6p+5`` net torque
-    about its centroid; column ``4 i + k`` is unknown ``k`` of vertex ``i``. Ground rows are absent."""
+    about its centroid; column ``4 i + k`` is unknown ``k`` of vertex ``i``. Ground rows are absent.
+    Raises ``ValueError`` for a padded system: the references take compact ones."""
+    if not np.all(system.vert_mask):
+        raise ValueError("force system: masked (padding) vertices; the reference solvers take a compact system")
     n_parts, n_vertices = system.n_parts, system.n_vertices
     directions = force_directions(system)  # (V, 4, 3)
     rows, cols, vals = [], [], []

@@ -12,7 +12,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from jaxstruct.frames import box_rotations_jax
 from jaxstruct.geometry.interfaces import ContactConfig, Interfaces, compute_interfaces
+from jaxstruct.physics.force_model import ForceSystem
 
 
 class ContactStructure(NamedTuple):
@@ -33,25 +35,6 @@ class ContactStructure(NamedTuple):
     axis: jnp.ndarray
     sign: jnp.ndarray
     planes: jnp.ndarray
-
-
-class ForceSystem(NamedTuple):
-    """Geometry of the equilibrium problem of one shape (P parts, V vertices, ground = index P).
-
-    vertices, normals: (V, 3); tangents: (V, 2, 3); centroids: (P, 3); weights: (P,) (volumes);
-    part_a, part_b: (V,) int; vert_mask: (V,) bool (the vertex takes part in equilibrium);
-    part_active: (P,) bool (the part has equilibrium rows: a real, grounded part).
-    """
-
-    vertices: jnp.ndarray
-    normals: jnp.ndarray
-    tangents: jnp.ndarray
-    centroids: jnp.ndarray
-    weights: jnp.ndarray
-    part_a: jnp.ndarray
-    part_b: jnp.ndarray
-    vert_mask: jnp.ndarray
-    part_active: jnp.ndarray
 
 
 def pad_structure(interfaces: Interfaces, n_parts: int, n_verts: int) -> ContactStructure:
@@ -111,10 +94,7 @@ def pad_boxes(boxes: np.ndarray, n_parts: int) -> np.ndarray:
 
 def frames(boxes: jnp.ndarray):
     """``(centers (N, 3), half sizes (N, 3), axes (N, 3, 3))``, ``axes[:, :, k]`` is unit axis k."""
-    x = boxes[:, 6:9] / jnp.linalg.norm(boxes[:, 6:9], axis=1, keepdims=True)
-    y = boxes[:, 9:12] - jnp.sum(boxes[:, 9:12] * x, axis=1, keepdims=True) * x
-    y = y / jnp.linalg.norm(y, axis=1, keepdims=True)
-    return boxes[:, 0:3], boxes[:, 3:6] / 2, jnp.stack([x, y, jnp.cross(x, y)], axis=2)
+    return boxes[:, 0:3], boxes[:, 3:6] / 2, box_rotations_jax(boxes)
 
 
 def lowest_point(centers, half_sizes, axes, part_mask) -> jnp.ndarray:

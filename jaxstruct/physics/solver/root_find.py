@@ -1,0 +1,157 @@
+"""Root finding on the dual: ``solve_dual`` for one problem, ``solve_dual_batch`` for R at once.
+
+Both run ``newton.SemismoothNewton`` through ``optimistix.root_find`` from lambda = 0 and
+differentiate the root by the implicit function theorem (``adjoint``).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+
+from jaxstruct.physics.solver.adjoint import implicit_pullback
+from jaxstruct.physics.solver.newton import SemismoothNewton
+from jaxstruct.physics.solver.problem import DualProblem, Relaxation, dual_gradient
+
+
+class DualSolution(NamedTuple):
+    multipliers: jnp.ndarray  # (P, 6)
+    num_steps: jnp.ndarray  # ()
+    status: jnp.ndarray  # () int: optimistix RESULTS index, 0 = successful
+
+
+def solve_dual(problem: DualProblem, relax: Relaxation = Relaxation(), adjoint: str = "hessian") -> DualSolution:
+    """Root of grad phi; differentiable in ``problem`` by implicit differentiation.
+
+    ``adjoint="optimistix"``: ``optx.ImplicitAdjoint`` with a lineax Cholesky solve (it
+    materialises the Jacobian of grad phi with 6P forward passes). ``"hessian"`` (default):
+    the same implicit function theorem with the block-assembled Hessian at lambda*, one
+    Cholesky and one VJP, several times cheaper. Both give the same gradients (tested).
+    """
+    if adjoint == "optimistix":
+        return _root_find(problem, relax, optx.ImplicitAdjoint(linear_solver=lx.Cholesky()))
+    if adjoint != "hessian":
+        raise ValueError(f"unknown adjoint {adjoint!r} (expected 'hessian' or 'optimistix')")
+    return _solve_dual_hessian_adjoint(problem, relax)
+
+
+def _root_find_from(problem: DualProblem, relax: Relaxation, adjoint, lam0, mu0, max_steps: int):
+    """``(solution, final smoothing level)`` of optimistix's root find from (lam0, mu0)."""
+    solver = SemismoothNewton(rtol=0.0, atol=relax.grad_tol, bisections=relax.bisections,
+                              stall_decrement=relax.stall_decrement)
+    tags = frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag})
+    sol = optx.root_find(dual_gradient, solver, lam0, args=problem, max_steps=max_steps, throw=False,
+                         tags=tags, adjoint=adjoint, options={"mu": mu0})
+    return DualSolution(sol.value, sol.stats["num_steps"], status_index(sol.result)), sol.state.mu
+
+
+def _root_find(problem: DualProblem, relax: Relaxation, adjoint) -> DualSolution:
+    mu0 = jnp.asarray(SemismoothNewton.mu_start, problem.gravity.dtype)
+    return _root_find_from(problem, relax, adjoint, jnp.zeros_like(problem.gravity), mu0, relax.max_steps)[0]
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
+def _solve_dual_hessian_adjoint(problem: DualProblem, relax: Relaxation) -> DualSolution:
+    return _root_find(problem, relax, optx.RecursiveCheckpointAdjoint())
+
+
+def _hessian_adjoint_fwd(problem, relax):
+    solution = _solve_dual_hessian_adjoint(problem, relax)
+    return solution, (solution.multipliers, problem)
+
+
+def _hessian_adjoint_bwd(relax, residuals, cotangent):
+    lam, problem = residuals
+    return (implicit_pullback(lam, problem, cotangent.multipliers),)
+
+
+_solve_dual_hessian_adjoint.defvjp(_hessian_adjoint_fwd, _hessian_adjoint_bwd)
+
+
+class BatchSchedule(NamedTuple):
+    """How ``solve_dual_batch`` spends Newton steps on a batch of R shapes.
+
+    ``vmap`` runs a while loop in lock step, so one slow shape makes the whole batch pay its
+    steps. Every shape first gets ``first_steps``; then, while some shape has neither converged
+    nor used ``relax.max_steps``, the first ``straggler_rows`` such shapes (in batch order)
+    continue for ``more_steps``, each from where it stopped and at its smoothing level. A shape
+    ends after at most ``max_steps + more_steps - 1`` steps.
+    """
+
+    first_steps: int = 16
+    straggler_rows: int = 2
+    more_steps: int = 16
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2))
+def solve_dual_batch(problems: DualProblem, relax: Relaxation = Relaxation(),
+                     schedule: BatchSchedule = BatchSchedule()) -> DualSolution:
+    """``vmap(solve_dual)`` of R problems (a leading axis on every field) on ``schedule``'s
+    budget: the same solutions (every shape still runs to convergence or ``max_steps``) and the
+    same implicit gradient (``"hessian"`` adjoint), shape by shape."""
+    n_rows = problems.gravity.shape[0]
+    adjoint = optx.RecursiveCheckpointAdjoint()
+
+    def run(steps):
+        return jax.vmap(lambda p, lam, mu: _root_find_from(p, relax, adjoint, lam, mu, steps))
+
+    dtype = problems.gravity.dtype
+    solution, mu = run(min(schedule.first_steps, relax.max_steps))(
+        problems, jnp.zeros_like(problems.gravity), jnp.full(n_rows, SemismoothNewton.mu_start, dtype))
+    n_more = min(schedule.straggler_rows, n_rows)
+    if n_more <= 0 or schedule.more_steps <= 0 or schedule.first_steps >= relax.max_steps:
+        return solution
+    stopped_early = status_index(optx.RESULTS.nonlinear_max_steps_reached)
+
+    def pending(solution):
+        return (solution.status == stopped_early) & (solution.num_steps < relax.max_steps)
+
+    def another_pass(carry):
+        solution, mu = carry
+        waiting = pending(solution)
+        rows = jnp.argsort(~waiting, stable=True)[:n_more]  # waiting rows first, in batch order
+        more, more_mu = run(schedule.more_steps)(jax.tree.map(lambda x: x[rows], problems),
+                                                 solution.multipliers[rows], mu[rows])
+        redo = waiting[rows]
+
+        def merge(old, new):
+            mask = redo.reshape((-1,) + (1,) * (new.ndim - 1))
+            return old.at[rows].set(jnp.where(mask, new, old[rows]))
+
+        merged = DualSolution(multipliers=merge(solution.multipliers, more.multipliers),
+                              num_steps=merge(solution.num_steps, solution.num_steps[rows] + more.num_steps),
+                              status=merge(solution.status, more.status))
+        return merged, merge(mu, more_mu)
+
+    solution, _ = jax.lax.while_loop(lambda carry: jnp.any(pending(carry[0])), another_pass, (solution, mu))
+    return solution
+
+
+def _batch_fwd(problems, relax, schedule):
+    solution = solve_dual_batch(problems, relax, schedule)
+    return solution, (solution.multipliers, problems)
+
+
+def _batch_bwd(relax, schedule, residuals, cotangent):
+    lam, problems = residuals
+    return (jax.vmap(implicit_pullback)(lam, problems, cotangent.multipliers),)
+
+
+solve_dual_batch.defvjp(_batch_fwd, _batch_bwd)
+
+
+def status_index(result: Any) -> jnp.ndarray:
+    return jnp.asarray(result._value)
+
+
+def status_message(index: int) -> str:
+    """The name of a status index: 'successful', 'max_steps_reached', 'nonlinear_divergence', ..."""
+    for name, item in optx.RESULTS._name_to_item.items():
+        if int(item._value) == int(index):
+            return name
+    return f"status {int(index)}"
