@@ -52,3 +52,27 @@ def plank_against_wall(theta: float, length=2.0, thick=0.1, depth=0.5, pen=0.003
 def floating_block(height=2.0) -> np.ndarray:
     """A unit cube on the ground and a 0.5 cube whose centre is ``height`` above the first's."""
     return np.stack([make_box((0, 0.5, 0), (1, 1, 1)), make_box((0, 0.5 + height, 0), (0.5, 0.5, 0.5))])
+
+
+def box_solid(center, half_sizes, axes, grow: float = 0.0):
+    """The box ``center ± half_sizes`` along the columns of ``axes`` (3, 3), grown by ``grow / 2``
+    on each side, as a manifold3d solid."""
+    import manifold3d
+
+    cube = manifold3d.Manifold.cube(list(2 * np.asarray(half_sizes, float) + grow), True)
+    return cube.transform(np.concatenate([np.asarray(axes, float), np.asarray(center, float)[:, None]], axis=1))
+
+
+def section_polygon(solid, basis: np.ndarray, height: float) -> np.ndarray:
+    """The cross-section of a convex manifold3d solid by the plane ``basis[:, 2] · x = height``,
+    in the plane's ``basis[:, :2]`` coordinates, (k, 2); ``basis`` (3, 3) is a rotation. The
+    slice keeps points where the plane crosses triangulation edges: collinear extras."""
+    to_local = np.concatenate([basis.T, np.zeros((3, 1))], axis=1)
+    (polygon,) = [p for p in solid.transform(to_local).slice(height).to_polygons() if len(p) >= 3]
+    return polygon
+
+
+def polygon_area(points_2d: np.ndarray) -> float:
+    """Shoelace area of a polygon whose corners (k, 2) are in order around it."""
+    x, y = points_2d[:, 0], points_2d[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))

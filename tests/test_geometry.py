@@ -6,7 +6,7 @@ import pytest
 from jaxstruct.geometry.boxes import box_frames, candidate_pairs, separating_gap
 from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces, vertex_normals
 from jaxstruct.shape import make_box
-from shapes import rot_z
+from shapes import box_solid, polygon_area, random_rotation, rot_z, section_polygon
 
 
 def two_cubes(gap, dx=0.0):
@@ -74,22 +74,27 @@ def test_interfaces_do_not_depend_on_part_order():
 
 
 def test_tilted_box_touches_the_ground_near_its_lowest_edge():
+    """A 0.2 x 1 x 0.3 box at (0, 1, 0), tilted 20 degrees about z, on the ground. By hand (s, c =
+    sin, cos 20°): its lowest edge (along z) is at y0 = 1 - 0.1 s - 0.5 c; the ground's top sits
+    ground_tol - contact_tol = 0.01 above it, so the section plane is y0 + 0.005 (the middle of
+    that overlap). Grown by 0.005 a side, the box's lowest edge P = centre + 0.105 x - 0.505 y lies
+    dh = 0.005 (1 + s + c) below the plane; the faces through it rise along -x = (-c, s) and
+    y = (s, c), so the plane cuts them at x = P_x - dh c / s and P_x + dh s / c, for |z| <= 0.155."""
+    s, c = np.sin(np.radians(20)), np.cos(np.radians(20))
     x, y = rot_z(np.radians(20))
     interfaces = compute_interfaces(np.stack([make_box((0, 1.0, 0), (0.2, 1.0, 0.3), x, y)]))
     assert interfaces.n_interfaces == 1 and interfaces.grounded[0]
+    height = 1 - 0.1 * s - 0.5 * c + 0.005
+    edge_x, dh = 0.105 * c - 0.505 * s, 0.005 * (1 + s + c)
+    expected = [(x_cut, height, z) for x_cut in (edge_x - dh * c / s, edge_x + dh * s / c) for z in (-0.155, 0.155)]
     polygon = interfaces.polygons()[0]
-    assert len(polygon) >= 3
-    assert np.ptp(polygon[:, 1]) < 1e-12  # horizontal section
+    assert len(polygon) == 4
+    np.testing.assert_allclose(polygon[np.lexsort((polygon[:, 2], polygon[:, 0]))], expected, atol=1e-12)
 
 
 def test_interface_polygons_equal_the_section_of_the_3d_boolean_intersection():
     """The interface polygon (found as manifold3d's 2D intersection of each box's cross-section)
     is the cross-section of the two grown boxes' 3D Boolean intersection, for tilted boxes too."""
-    import manifold3d
-
-    from jaxstruct.geometry.boxes import BoxFrames
-    from shapes import random_rotation
-
     rng = np.random.default_rng(7)
     config = ContactConfig()
     checked = 0
@@ -109,18 +114,11 @@ def test_interface_polygons_equal_the_section_of_the_3d_boolean_intersection():
             basis = frames.axes[owner][:, [(axis + 1) % 3, (axis + 2) % 3, axis]]
             polygon = interfaces.polygons()[k]
             height = float(polygon[0] @ basis[:, 2])
-
-            def solid(i):
-                f = BoxFrames(*(x[[i]] for x in frames))
-                cube = manifold3d.Manifold.cube(list(2 * f.half_sizes[0] + config.contact_tol), True)
-                return cube.transform(np.concatenate([f.axes[0], f.centers[0][:, None]], axis=1))
-
-            to_local = np.concatenate([basis.T, np.zeros((3, 1))], axis=1)
-            section = (solid(a) ^ solid(b)).transform(to_local).slice(height)
-            (expected,) = [p for p in section.to_polygons() if len(p) >= 3]
+            solids = [box_solid(frames.centers[i], frames.half_sizes[i], frames.axes[i], config.contact_tol)
+                      for i in (a, b)]
+            expected = section_polygon(solids[0] ^ solids[1], basis, height)
             local = polygon @ basis[:, :2]
-            area = lambda p: 0.5 * abs(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1)))  # noqa: E731
-            assert area(local) == pytest.approx(area(expected), rel=1e-6)
+            assert polygon_area(local) == pytest.approx(polygon_area(expected), rel=1e-6)
             # every corner found is a corner of the Boolean's section (collinear slice points dropped)
             gaps = np.linalg.norm(local[:, None, :] - expected[None, :, :], axis=2).min(axis=1)
             assert gaps.max() < 1e-7

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import os
 
 import jax
@@ -13,6 +12,7 @@ import pytest
 
 from jaxstruct.data.batch import TreeSpec, batch_to_trees, bucket_by_size, fit_spec, trees_to_batch
 from jaxstruct.data.semantics import label_id, load_semantics
+from jaxstruct.data.synth import generate_chair
 from jaxstruct.io import load_shape, shape_from_dict, shape_to_dict
 from jaxstruct.model import boxes, losses
 from jaxstruct.model import decoder as dec
@@ -23,7 +23,6 @@ from jaxstruct.shape import Edge, Node, count_nodes, iter_leaves, iter_nodes, ma
 from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
 
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
-HAS_SYNTH = importlib.util.find_spec("jaxstruct.data.synth") is not None
 
 _encode = jax.jit(encode, static_argnums=2)
 N_OVERFIT_STEPS = 1000  # He init at lr 2e-3: three distinct reconstructions from about step 750
@@ -213,10 +212,7 @@ def test_batch_layout_of_example(sem):
     assert b.adj_exists.sum() == 4 and b.sub_exists.sum() == 0
 
 
-@pytest.mark.skipif(not HAS_SYNTH, reason="jaxstruct.data.synth not present")
 def test_round_trip_synthetic_chairs(sem):
-    from jaxstruct.data.synth import generate_chair
-
     chairs = [generate_chair(np.random.default_rng(seed)) for seed in range(12)]
     spec = fit_spec(chairs, TreeSpec())
     assert _dicts(batch_to_trees(trees_to_batch(chairs, spec, sem), sem)) == _dicts(chairs)
@@ -275,11 +271,23 @@ def test_nearest_sample_matches_brute_force():
 
 
 def test_surface_mean_is_the_area_weighted_mean():
+    """Each face's 25 samples share its area: the mean is sum_f A_f mean_f(values) / sum_f A_f. The
+    face of each block of 25 samples is read off the unit cube (the coordinate that is ±0.5 on
+    all of them), its area is the product of the other two sizes."""
+    faces = np.asarray(boxes.UNIT_CUBE).reshape(6, boxes.GRID**2, 3)
+    normal_axis = [int(np.flatnonzero(np.all(np.abs(face) == 0.5, axis=0)).item()) for face in faces]
+    assert sorted(normal_axis) == [0, 0, 1, 1, 2, 2]
     rng = np.random.default_rng(4)
-    values = jnp.asarray(rng.uniform(size=(5, 150)), jnp.float32)
-    size = jnp.asarray(rng.uniform(0.1, 1.0, (5, 3)), jnp.float32)
-    reference = jnp.sum(values * boxes.surface_weights(size), -1)
-    np.testing.assert_allclose(jax.jit(boxes.surface_mean)(values, size), reference, rtol=1e-5)
+    values = rng.uniform(size=(5, 150)).astype(np.float32)
+    size = rng.uniform(0.1, 1.0, (5, 3)).astype(np.float32)
+    areas = np.prod(size.astype(np.float64), axis=1, keepdims=True) / size[:, normal_axis]  # (5, 6)
+    face_means = values.reshape(5, 6, -1).mean(axis=2)
+    expected = np.sum(areas * face_means, axis=1) / np.sum(areas, axis=1)
+    mean = jax.jit(boxes.surface_mean)
+    np.testing.assert_allclose(mean(jnp.asarray(values), jnp.asarray(size)), expected, rtol=1e-5)
+    # a 1 x 2 x 3 box with value 1 on its two z faces (area 2 each) of total area 2 (2 + 6 + 3): 2/11
+    on_z = np.repeat(np.asarray(normal_axis) == 2, boxes.GRID**2).astype(np.float32)
+    assert float(mean(jnp.asarray(on_z), jnp.asarray([1.0, 2.0, 3.0], jnp.float32))) == pytest.approx(2 / 11, rel=1e-6)
 
 
 def _dense_child_decoder(params, latent, graph_valid, config, keep=None):
@@ -456,7 +464,15 @@ def test_shapes_and_dtypes(params, batch, config, eval_step):
     expected = {"box", "anchor", "leaf", "exists", "semantic", "edge_exists", "kldiv", "sym", "adj", "recon", "total"}
     assert expected <= set(metrics) and all(np.isfinite(float(v)) for v in metrics.values())
     assert metrics["total"].dtype == jnp.float32
-    assert abs(float(metrics["recon"] + metrics["kldiv"] - metrics["total"])) < 1e-3 * float(metrics["total"])
+    # kldiv is beta = 0.05 times StructureNet's KL, -sum(1 + logvar - mu^2 - exp(logvar)) (not halved),
+    # averaged over the 3 shapes; recon sums the eight reconstruction terms, total adds the KL
+    mu, logvar = np.asarray(mu, np.float64), np.asarray(logvar, np.float64)
+    kl = -np.sum(1 + logvar - mu**2 - np.exp(logvar), axis=1)
+    assert float(metrics["kldiv"]) == pytest.approx(0.05 * kl.mean(), rel=1e-5)
+    recon = sum(float(metrics[name]) for name in ("box", "anchor", "leaf", "exists", "semantic", "edge_exists",
+                                                  "sym", "adj"))
+    assert float(metrics["recon"]) == pytest.approx(recon, rel=1e-6)
+    assert float(metrics["total"]) == pytest.approx(recon + float(metrics["kldiv"]), rel=1e-6)
 
 
 def test_loss_invariant_to_child_order(params, trees, spec, sem, eval_step):

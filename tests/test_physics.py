@@ -1,22 +1,25 @@
 """Physics core: analytic cases, invariances, gradients against finite differences."""
 
-import json
+import itertools
 import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.optimize
 
+from jaxstruct.geometry.boxes import box_frames
 from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces
 from jaxstruct.io import load_shape
 from jaxstruct.physics.moi import PhysicsConfig, dual_problem, physics_loss, shape_physics
 from jaxstruct.physics.pipeline import bucket_for, score_shapes, stack_padded
-from jaxstruct.physics.solver import (Relaxation, dual_gradient, dual_hessian, dual_objective,
+from jaxstruct.physics.solver import (Relaxation, contact_wrenches, dual_gradient, dual_hessian, dual_objective,
                                       primal_from_dual, solve_dual, status_message)
 from jaxstruct.physics.system import force_system, pad_boxes, pad_structure
 from jaxstruct.shape import leaf_boxes
-from shapes import block_on_ground, floating_block, overhang, plank_against_wall, slab_on_legs
+from shapes import (block_on_ground, box_solid, floating_block, overhang, plank_against_wall, polygon_area,
+                    section_polygon, slab_on_legs)
 
 CHAIR = "tests/data/partnet_chair_example.json"
 CONFIG = PhysicsConfig()
@@ -109,20 +112,66 @@ def test_short_leg_needs_tension(chair_boxes):
 
 # --- host/JAX consistency, invariance, determinism ------------------------------------------
 
-def test_jax_vertices_match_host_interfaces(chair_boxes):
+SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+
+
+def box_corners(center, half_sizes, axes) -> np.ndarray:
+    """The 8 corners (8, 3) of the box ``center ± half_sizes`` along the columns of ``axes``."""
+    return center + (SIGNS * half_sizes) @ axes.T
+
+
+def boolean_section_of_interface(boxes, interfaces, k, config=ContactConfig()):
+    """Interface ``k``'s polygon found apart from the package's clipping: the two boxes grown by
+    contact_tol / 2 a side (the ground as a slab whose top is ground_tol - contact_tol above the
+    lowest corner), intersected in 3D by manifold3d and sliced across the interface normal at the
+    middle of the boxes' overlap along it. Returns the corners in the plane's coordinates (k, 2),
+    the plane's basis (3, 3) (normal last) and its height."""
+    frames = box_frames(boxes)
+    parts = list(zip(frames.centers, frames.half_sizes, frames.axes))
+    ground_top = min(box_corners(*part)[:, 1].min() for part in parts) + config.ground_tol - config.contact_tol
+    parts.append((np.array([0.0, ground_top - 5.0, 0.0]), np.full(3, 5.0), np.eye(3)))  # covers the shape
+    owner, axis = int(interfaces.owner[k]), int(interfaces.axis[k])
+    basis = parts[owner][2][:, [(axis + 1) % 3, (axis + 2) % 3, axis]]
+    pair = (int(interfaces.part_a[k]), int(interfaces.part_b[k]))
+    (lo_a, hi_a), (lo_b, hi_b) = ((along.min(), along.max()) for along in
+                                  (box_corners(*parts[i]) @ basis[:, 2] for i in pair))
+    height = (max(lo_a, lo_b) + min(hi_a, hi_b)) / 2
+    solid_a, solid_b = (box_solid(*parts[i], config.contact_tol) for i in pair)
+    return section_polygon(solid_a ^ solid_b, basis, height), basis, height
+
+
+def test_jax_vertices_are_the_corners_of_the_boolean_section(chair_boxes):
+    """Every vertex JAX recomputes from the box parameters lies on its interface's section plane at
+    a corner of the manifold3d polygon, and together they span its whole area."""
+    checked = 0
     for boxes in (chair_boxes, plank_against_wall(np.radians(40)), slab_on_legs()):
         interfaces = compute_interfaces(boxes)
         b, s = padded(boxes)
-        system = force_system(b, s, CONFIG.contact)
-        v = len(interfaces.vert_iface)
-        np.testing.assert_allclose(np.asarray(system.vertices)[:v], interfaces.vertices, atol=1e-12)
+        vertices = np.asarray(force_system(b, s, CONFIG.contact).vertices)[:len(interfaces.vert_iface)]
+        for k in range(interfaces.n_interfaces):
+            expected, basis, height = boolean_section_of_interface(boxes, interfaces, k)
+            found = vertices[interfaces.vert_iface == k]
+            np.testing.assert_allclose(found @ basis[:, 2], height, atol=1e-12)
+            in_plane = found @ basis[:, :2]
+            gaps = np.linalg.norm(in_plane[:, None, :] - expected[None, :, :], axis=2).min(axis=1)
+            assert gaps.max() < 1e-12  # corners only: the slice's collinear points are left out
+            assert polygon_area(in_plane) == pytest.approx(polygon_area(expected), rel=1e-10)
+            checked += 1
+    assert checked == 9 + 3 + 8
 
 
 def test_order_invariance_and_determinism(chair_boxes):
+    """Two separate calls with the shapes in swapped batch rows: each shape's result is bitwise
+    the same in both; a permutation of its parts changes only the rounding."""
     boxes = short_leg(chair_boxes)
     perm = np.random.default_rng(0).permutation(len(boxes))
-    a, b, a_again = score_shapes([boxes, boxes[perm], boxes], with_grad=True)
-    assert a.moi == a_again.moi and np.array_equal(a.grad, a_again.grad)  # bitwise repeatable
+    a, b = score_shapes([boxes, boxes[perm]], with_grad=True)
+    b_again, a_again = score_shapes([boxes[perm], boxes], with_grad=True)
+    for first, second in ((a, a_again), (b, b_again)):
+        assert first.moi == second.moi and first.hover_penalty == second.hover_penalty
+        np.testing.assert_array_equal(first.grad, second.grad)
+        np.testing.assert_array_equal(first.tension, second.tension)
+    assert a.moi > 1e-5
     assert b.moi == pytest.approx(a.moi, rel=1e-9)
     assert b.hover_penalty == pytest.approx(a.hover_penalty, abs=1e-12)
     np.testing.assert_array_equal(b.grounded, a.grounded[perm])
@@ -146,14 +195,28 @@ def test_gradient_and_hessian_match_autodiff(chair_boxes):
     np.testing.assert_allclose(dual_hessian(lam, problem), hess, rtol=1e-8, atol=1e-6)
 
 
-def test_relaxed_equilibrium_residual_is_lambda_over_rho(chair_boxes):
+def test_relaxed_primal_solved_apart_has_the_dual_forces_and_residual_lambda_over_rho(chair_boxes):
+    """The relaxed primal, min over x >= 0 of sum_j q_j x_j^2 / 2 + rho/2 |A x + w|^2 (q = eps for
+    the rays, 2 for tension), is a bounded least-squares problem: scipy's NNLS solves it without
+    the dual. Its optimum must be the forces x(lambda*) the dual solve gives, with residual
+    A x + w = lambda* / rho. A is read off ``contact_wrenches`` column by column."""
     problem = _problem(short_leg(chair_boxes))
     solution = solve_dual(problem, CONFIG.relax)
     assert int(solution.status) == 0
-    from jaxstruct.physics.solver import contact_wrenches
-    lam = solution.multipliers
-    residual = contact_wrenches(primal_from_dual(lam, problem), problem) + problem.gravity
-    np.testing.assert_allclose(residual, lam / problem.penalty, atol=1e-9)
+    lam = np.asarray(solution.multipliers).ravel()
+    curvature = np.asarray(problem.curvature).ravel()  # 1 / q, 0 for padding
+    n = curvature.size
+    wrench = jax.jit(jax.jacfwd(lambda x: contact_wrenches(x.reshape(-1, 5), problem).ravel()))
+    a = np.asarray(wrench(jnp.zeros(n)))  # (6 P, 5 V)
+    rho, w, used = float(problem.penalty), np.asarray(problem.gravity).ravel(), curvature > 0
+    stacked = np.vstack([np.sqrt(rho) * a[:, used], np.diag(np.sqrt(1.0 / curvature[used]))])
+    x = np.zeros(n)
+    x[used] = scipy.optimize.nnls(stacked, np.concatenate([-np.sqrt(rho) * w, np.zeros(used.sum())]),
+                                  maxiter=50 * used.sum())[0]
+    assert x[4::5].max() > 1e-3  # the short leg needs tension
+    # measured: forces agree to 5e-11 (of 0.17), rho (A x + w) to lambda* to 2e-10 (of 0.07)
+    np.testing.assert_allclose(x, np.asarray(primal_from_dual(solution.multipliers, problem)).ravel(), atol=1e-9)
+    np.testing.assert_allclose(rho * (a @ x + w), lam, atol=1e-8 * np.abs(lam).max())
 
 
 # --- gradients -------------------------------------------------------------------------------

@@ -184,19 +184,19 @@ def test_overhang_moi_is_zero_until_the_edge_then_grows():
     assert beyond[0] > 0 and np.all(np.diff(beyond) > 0)
 
 
-@pytest.mark.parametrize("depth", [0.0, 1.0, 2.4, 4.0])
-def test_block_on_a_wall_needs_the_analytic_tension(depth):
-    expected = wall_moi(depth)
+# ``wall_moi``'s three regimes by hand, with W = 1, a = 0.5, alpha = 0.7: K = W / (2 alpha) = 5/7 and
+# m = d / 4. d = 0 and d = 1 (m = 1/4 <= K/2 = 5/14): K^2 = 25/49; d = 2.4 (K/2 < m = 3/5 < K):
+# 2 (m^2 + (K - m)^2) = 2 (9/25 + 16/1225) = 914/1225; d = 4 (m = 1 >= K): 2 m^2 = 2.
+@pytest.mark.parametrize("depth, expected", [
+    pytest.param(0.0, 25 / 49, id="flat"), pytest.param(1.0, 25 / 49, id="shallow"),
+    pytest.param(2.4, 914 / 1225, id="middle"), pytest.param(4.0, 2.0, id="deep"),
+])
+def test_block_on_a_wall_needs_the_analytic_tension(depth, expected):
+    assert wall_moi(depth) == pytest.approx(expected, rel=1e-12)
     result = exact_moi(block_on_wall(depth))
     assert result.success
     assert result.moi == pytest.approx(expected, rel=1e-7)
     assert cone_violation(result.forces, ALPHA) < 1e-12
-
-
-def test_wall_regimes_are_all_exercised():
-    k = 1.0 / (2 * ALPHA)
-    ms = [d / 4.0 for d in (0.0, 1.0, 2.4, 4.0)]  # m = d W / (8 a), a = 0.5
-    assert ms[1] <= k / 2 < ms[2] < k <= ms[3]
 
 
 def test_block_wedged_between_two_walls_is_held_by_friction():
@@ -232,16 +232,30 @@ def test_generator_and_slsqp_formulations_agree(system_name):
     assert generators.moi == pytest.approx(slsqp.moi, rel=1e-6, abs=1e-12)
 
 
-def test_chair_seed_method_bounds_the_exact_optimum():
-    """44 vertices, 6 parts. trust-constr's interior point stops with a barrier bias of ~1e-4
-    (absolute, for part weights ~0.04), so the seed MOI sits a little above the exact one."""
-    for back, zero in (("on_seat", True), ("rear_face", False)):
-        system = chair_system(back)
-        exact, seed = exact_moi(system), seed_moi(system)
-        assert exact.success and exact.residual < 1e-10
-        assert (exact.moi == 0.0) == zero
-        assert seed.success and seed.residual < 1e-8
-        assert exact.moi - 1e-12 <= seed.moi <= exact.moi + 1e-3
+# Back weight 0.6 x 0.6 x 0.05 = 0.018. On the rear face friction alone carries it, along the
+# pyramid's t1 = -y: sum c >= W / alpha; the normal forces cancel (sum (c - s) = 0), so
+# sum s >= W / alpha, and min sum s^2 spreads that evenly over the 12 vertices: W^2 / (12 alpha^2)
+# (the torque is met by shifting compression between the rows).
+REAR_FACE_MOI = 0.018**2 / (12 * ALPHA**2)
+
+
+# The seed's trust-constr stops on its ``gtol`` test while its barrier parameter is still 1e-6 to
+# 6e-6, with c and s of a few 1e-3 at every one of the 44 vertices (cancelling): sum s^2 carries
+# a bias of order V * mu. Measured (scipy 1.17, seed 0): 5.47e-4 over the exact 0 on the seat, and
+# 9.80e-5 over the exact 5.51e-5 (1.78x it) on the rear face. The bounds sit ~10% above those.
+@pytest.mark.parametrize("back, exact_moi_value, excess_bound", [
+    pytest.param("on_seat", 0.0, 6e-4, id="on_seat"),
+    pytest.param("rear_face", REAR_FACE_MOI, 2.0 * REAR_FACE_MOI, id="rear_face"),
+])
+def test_chair_seed_method_bounds_the_exact_optimum(back, exact_moi_value, excess_bound):
+    """44 vertices, 6 parts: the exact QP hits the hand-derived optimum; the seed's method sits
+    above it (a feasible point) by no more than its measured barrier bias."""
+    system = chair_system(back)
+    exact, seed = exact_moi(system), seed_moi(system)
+    assert exact.success and exact.residual < 1e-10
+    assert exact.moi == pytest.approx(exact_moi_value, rel=1e-9, abs=1e-20)
+    assert seed.success and seed.residual < 1e-8
+    assert exact.moi * (1 - 1e-9) <= seed.moi <= exact.moi + excess_bound
 
 
 def test_rear_face_chair_is_the_wall_case_for_the_back():
@@ -273,7 +287,21 @@ def test_seed_moi_initial_guess_options():
         exact_moi(system, method="simplex")
 
 
-def test_residual_helper_matches_result():
-    system = block_on_ground(1.5)
-    result = seed_moi(system)
-    assert equilibrium_residual(system, result.forces) == pytest.approx(result.residual, abs=1e-15)
+@pytest.mark.parametrize("per_vertex, expected", [
+    # the lever rule (centroid x = 1.5 on a pad spanning x in [0, 1]): 0.75 compression at each
+    # x = 1 vertex, 0.25 tension at each x = 0 one; force 2 (0.75 - 0.25) = 1 meets the weight,
+    # torque about z sum (x - 1.5) N = 2 (-0.5 * 0.75 + 1.5 * 0.25) = 0
+    ([(0.0, 0.25), (0.0, 0.25), (0.75, 0.0), (0.75, 0.0)], 0.0),
+    # no force: only the weight is left, |(0, -1, 0, 0, 0, 0)| = 1
+    ([(0.0, 0.0)] * 4, 1.0),
+    # 0.25 up at each vertex: the force balances, the torque about z is sum (x - 1.5) 0.25 = -1
+    ([(0.25, 0.0)] * 4, 1.0),
+    # 0.5 up at each vertex: net force 1 up and torque -2, |(0, 1, 0, 0, 0, -2)| = sqrt(5)
+    ([(0.5, 0.0)] * 4, np.sqrt(5.0)),
+])
+def test_equilibrium_residual_of_hand_built_forces(per_vertex, expected):
+    """``equilibrium_residual`` of ``block_on_ground(1.5)`` (vertices at x = 0, 0, 1, 1) for
+    forces whose net wrench on the block is worked out by hand."""
+    forces = np.zeros((4, 4))
+    forces[:, :2] = per_vertex
+    assert equilibrium_residual(block_on_ground(1.5), forces) == pytest.approx(expected, abs=1e-14)

@@ -40,10 +40,16 @@ def distinct_colors(path: Path) -> int:
 
 def test_labels_map_to_fixed_colors():
     assert base_label("chair/chair_base[2]/leg[0]") == "leg"
-    assert label_color("leg") == label_color("chair/chair_base[2]/leg[1]")
-    assert label_color("leg") != label_color("back_single_surface")
-    assert label_color("some_new_part") == label_color("some_new_part")
-    assert all(0.0 <= c <= 1.0 for c in label_color("some_new_part"))
+    # the table's "#55a868", whatever the path and index
+    for label in ("leg", "chair/chair_base[2]/leg[1]"):
+        assert label_color(label) == pytest.approx((0x55 / 255, 0xA8 / 255, 0x68 / 255), abs=1e-12)
+    assert label_color("back_single_surface") == pytest.approx((0x4C / 255, 0x72 / 255, 0xB0 / 255), abs=1e-12)
+    # an unknown label: md5("some_new_part") starts 171, 57, 40, giving hue 171/255, lightness
+    # 0.45 + 0.15 * 57/255 and saturation 0.55 + 0.35 * 40/255, a blue, the same in every process
+    # (a literal: Python's salted hash() would not be)
+    for label in ("some_new_part", "chair/other[3]/some_new_part[0]"):
+        assert label_color(label) == pytest.approx((0.2048056584571544, 0.1910415224913494, 0.7760173010380623),
+                                                   abs=1e-12)
 
 
 def test_plot_frame_is_a_rotation():

@@ -336,9 +336,11 @@ def test_tilted_legs_lean_25_to_35_degrees(defective):
 
 def test_feasible_chairs_need_no_tension_and_defects_do(chairs, defective):
     """The project's host force model (Whiting et al.), solved as an LP: minimum total tension."""
-    scipy_optimize = pytest.importorskip("scipy.optimize")
-    interfaces = pytest.importorskip("jaxstruct.geometry.interfaces")
-    reference = pytest.importorskip("jaxstruct.physics.reference")
+    import scipy.optimize as scipy_optimize
+
+    from jaxstruct.geometry import interfaces
+    from jaxstruct.physics import reference
+
     def least_tension(chair):
         boxes = leaf_boxes(chair)
         found = interfaces.compute_interfaces(boxes)

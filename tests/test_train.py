@@ -9,6 +9,7 @@ import signal
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from jaxstruct.eval import metrics as M
 from jaxstruct.io import load_shape
@@ -241,9 +242,14 @@ def test_epoch_plan_is_seeded_and_covers_every_shape_once():
 
 
 def test_small_buckets_merge_upward():
-    merged = tdata.merge_small_buckets({8: [0], 16: [1, 2, 3], 24: [4], 32: [5]}, min_count=3)
-    assert merged == {16: [0, 1, 2, 3], 32: [4, 5]} or merged == {32: [0, 1, 2, 3, 4, 5]}
+    # 8 (1 shape) joins 16 (now 4); 24 (1) joins 32, which with 2 is still short and, being the
+    # largest, takes in the one below it: everything ends in 32
+    assert tdata.merge_small_buckets({8: [0], 16: [1, 2, 3], 24: [4], 32: [5]}, min_count=3) == {32: [0, 1, 2, 3, 4, 5]}
+    assert tdata.merge_small_buckets({8: [0], 16: [1, 2, 3], 24: [4, 5, 6]}, min_count=3) == {16: [0, 1, 2, 3],
+                                                                                              24: [4, 5, 6]}
     assert tdata.merge_small_buckets({8: [0, 1], 16: [2]}, min_count=2) == {16: [0, 1, 2]}
+    # a carried bucket that reaches min_count stays: 8 joins 16, and 24 holds enough alone
+    assert tdata.merge_small_buckets({8: [0], 16: [1], 24: [2, 3]}, min_count=2) == {16: [0, 1], 24: [2, 3]}
     assert tdata.merge_small_buckets({8: [0, 1, 2]}, min_count=8) == {8: [0, 1, 2]}
 
 
@@ -284,19 +290,20 @@ def test_box_surface_samples_lie_on_faces_in_proportion_to_area():
 def test_box_set_chamfer_self_is_zero_and_translation_known():
     chair = _two_box_chair()
     assert M.chamfer_distance(M.shape_point_cloud(chair, 2048, 3), M.shape_point_cloud(chair, 2048, 3)) == 0.0
-    # tiny boxes (size 1e-4) moved far apart: every nearest neighbour is about |t| away
+    # tiny boxes (size 1e-4, half diagonal 0.87e-4) moved by (3, 4, 0): every distance is 5 ± 1.8e-4
     tiny = make_node("chair", [make_leaf("leg", _unit_box((0, 0, 0), (1e-4,) * 3))])
     moved = make_node("chair", [make_leaf("leg", _unit_box((3.0, 4.0, 0), (1e-4,) * 3))])
     cd = M.chamfer_distance(M.shape_point_cloud(tiny, 256, 0), M.shape_point_cloud(moved, 256, 0))
-    assert cd == pytest.approx(5.0, abs=2e-4)
-    # a unit cube against a copy moved along x by d (small): surface points off the overlap are
-    # d/2 away on average on the side faces... the exact value from the continuous limit is
-    # bounded by d; check the bound and the monotonic growth instead
-    cube = make_node("chair", [make_leaf("leg", _unit_box((0, 0, 0)))])
-    distances = [M.chamfer_distance(M.shape_point_cloud(cube, 2048, 1),
-                                    M.shape_point_cloud(make_node("chair", [make_leaf("leg", _unit_box((d, 0, 0)))]), 2048, 1))
-                 for d in (0.05, 0.1, 0.2)]
-    assert distances[0] < distances[1] < distances[2] < 0.2
+    assert cd == pytest.approx(5.0, abs=1.8e-4)
+    # the same seed samples a moved box set at the same places, moved. A move t shorter than half the
+    # closest two points' distance delta keeps each point's nearest neighbour its own image
+    # (|a - (b + t)| >= delta - |t| > |t| for b != a), so the chamfer distance is exactly |t|
+    cloud = M.shape_point_cloud(chair, 2048, 1)
+    delta = float(cKDTree(cloud).query(cloud, k=2)[0][:, 1].min())
+    shift = np.array([1.0, 2.0, 2.0]) / 3.0 * (delta / 4)  # |shift| = delta / 4
+    shifted = M.shape_point_cloud(_two_box_chair(offset=shift), 2048, 1)
+    assert delta > 1e-5  # 6.8e-4 for this cloud: the move is not lost in rounding
+    assert M.chamfer_distance(cloud, shifted) == pytest.approx(delta / 4, rel=1e-9)
 
 
 def test_reconstruction_scores_of_a_perfect_and_a_damaged_reconstruction():
@@ -650,13 +657,24 @@ def test_demo_trains_the_smoke_config_then_samples_and_scores(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_bench_train_reports_speed_and_the_recorded_baseline(capsys):
-    from jaxstruct.bench.train import PYTORCH_SHAPES_PER_S, measure
+def test_bench_train_reports_speed_and_the_recorded_baseline():
+    import time
 
-    result = measure(batch_size=4, feature_size=8, steps=1, distinct=2)
-    assert result["compile_s"] > 0 and result["shapes_per_s"] > 0
+    from jaxstruct.bench.train import measure
+
+    tick = time.perf_counter()
+    result = measure(batch_size=4, feature_size=8, steps=3, distinct=2)
+    wall_s = time.perf_counter() - tick
+    # the timed phases happen one after another inside the call: together they fit in its wall time
+    assert 0 < result["compile_cold_s"] and 0 < result["step_s"]
+    assert result["compile_cold_s"] + result["compile_warm_s"] + 3 * result["step_s"] < wall_s
     # warm: a second compile of the step, from the persistent cache the first one wrote
-    assert result["compile_cold_s"] == result["compile_s"] and 0 < result["compile_warm_s"] < result["compile_cold_s"]
-    assert result["baseline_shapes_per_s"] == PYTORCH_SHAPES_PER_S
-    assert "recorded" in result["baseline"]
-    assert result["speedup"] == pytest.approx(result["shapes_per_s"] / PYTORCH_SHAPES_PER_S)
+    assert result["compile_s"] == result["compile_cold_s"] and 0 < result["compile_warm_s"] < result["compile_cold_s"]
+    assert result["steps_per_s"] == pytest.approx(1 / result["step_s"], rel=1e-12)
+    assert result["shapes_per_s"] == pytest.approx(4 / result["step_s"], rel=1e-12)  # batch of 4
+    # the PyTorch figure is the recorded 3.0 shapes/s (StructureNet train_box.py), never re-measured
+    assert result["baseline_shapes_per_s"] == 3.0 and "not measured" in result["baseline"]
+    assert result["speedup"] == pytest.approx(result["shapes_per_s"] / 3.0, rel=1e-12)
+    assert result["meets_target"] == (result["shapes_per_s"] >= 90.0)
+    assert (result["batch_size"], result["timed_steps"], result["distinct_chairs"]) == (4, 3, 2)
+    assert np.isfinite(result["final_loss"])
