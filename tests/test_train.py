@@ -15,7 +15,7 @@ from jaxstruct.eval import metrics as M
 from jaxstruct.io import load_shape
 from jaxstruct.shape import Edge, count_nodes, make_box, make_leaf, make_node
 from jaxstruct.train import checkpoint as ckpt
-from jaxstruct.train import data as tdata
+from jaxstruct.train import input_pipeline as pipeline
 from jaxstruct.train.config import ConfigError, config_to_dict, default_config, load_config
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -187,14 +187,14 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
     tree = _example_tree()
     rng = np.random.default_rng(11)
     rng.random(3)
-    meta = {"position": {"epoch": 2, "rng": tdata.generator_state(rng)}, "note": "x"}
+    meta = {"position": {"epoch": 2, "rng": pipeline.generator_state(rng)}, "note": "x"}
     path = ckpt.save_checkpoint(tmp_path, 5, tree, meta)
     assert os.path.basename(path) == "step_00000005"
     assert sorted(os.listdir(path)) == [ckpt.ARRAYS_FILE, ckpt.TREE_FILE]
     restored, restored_meta = ckpt.load_pytree(path, like=tree)
     assert _leaves_equal(restored, tree)
     assert restored_meta["step"] == 5 and restored_meta["note"] == "x"
-    again = tdata.generator_from_state(restored_meta["position"]["rng"])
+    again = pipeline.generator_from_state(restored_meta["position"]["rng"])
     assert np.array_equal(again.random(4), rng.random(4))
     plain, _ = ckpt.load_pytree(path)  # without a template: nested dicts and lists
     assert np.array_equal(plain["params"]["enc"]["w"], tree["params"]["enc"]["w"])
@@ -231,9 +231,9 @@ def test_checkpoint_mismatch_is_one_line(tmp_path):
 # ----------------------------------------------------------------------------- batch order
 
 def test_epoch_plan_is_seeded_and_covers_every_shape_once():
-    buckets = [tdata.Bucket(16, None, tuple(range(0, 13))), tdata.Bucket(24, None, tuple(range(13, 20)))]
-    plan = tdata.plan_epoch(buckets, 4, np.random.default_rng(1))
-    again = tdata.plan_epoch(buckets, 4, np.random.default_rng(1))
+    buckets = [pipeline.Bucket(16, None, tuple(range(0, 13))), pipeline.Bucket(24, None, tuple(range(13, 20)))]
+    plan = pipeline.plan_epoch(buckets, 4, np.random.default_rng(1))
+    again = pipeline.plan_epoch(buckets, 4, np.random.default_rng(1))
     assert [p.indices.tolist() for p in plan] == [p.indices.tolist() for p in again]
     assert sorted(np.concatenate([p.indices for p in plan]).tolist()) == list(range(20))
     for p in plan:
@@ -244,13 +244,13 @@ def test_epoch_plan_is_seeded_and_covers_every_shape_once():
 def test_small_buckets_merge_upward():
     # 8 (1 shape) joins 16 (now 4); 24 (1) joins 32, which with 2 is still short and, being the
     # largest, takes in the one below it: everything ends in 32
-    assert tdata.merge_small_buckets({8: [0], 16: [1, 2, 3], 24: [4], 32: [5]}, min_count=3) == {32: [0, 1, 2, 3, 4, 5]}
-    assert tdata.merge_small_buckets({8: [0], 16: [1, 2, 3], 24: [4, 5, 6]}, min_count=3) == {16: [0, 1, 2, 3],
+    assert pipeline.merge_small_buckets({8: [0], 16: [1, 2, 3], 24: [4], 32: [5]}, min_count=3) == {32: [0, 1, 2, 3, 4, 5]}
+    assert pipeline.merge_small_buckets({8: [0], 16: [1, 2, 3], 24: [4, 5, 6]}, min_count=3) == {16: [0, 1, 2, 3],
                                                                                               24: [4, 5, 6]}
-    assert tdata.merge_small_buckets({8: [0, 1], 16: [2]}, min_count=2) == {16: [0, 1, 2]}
+    assert pipeline.merge_small_buckets({8: [0, 1], 16: [2]}, min_count=2) == {16: [0, 1, 2]}
     # a carried bucket that reaches min_count stays: 8 joins 16, and 24 holds enough alone
-    assert tdata.merge_small_buckets({8: [0], 16: [1], 24: [2, 3]}, min_count=2) == {16: [0, 1], 24: [2, 3]}
-    assert tdata.merge_small_buckets({8: [0, 1, 2]}, min_count=8) == {8: [0, 1, 2]}
+    assert pipeline.merge_small_buckets({8: [0], 16: [1], 24: [2, 3]}, min_count=2) == {16: [0, 1], 24: [2, 3]}
+    assert pipeline.merge_small_buckets({8: [0, 1, 2]}, min_count=8) == {8: [0, 1, 2]}
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -552,8 +552,8 @@ def test_cli_sample_reconstruct_interpolate_write_loadable_json(reference_run, t
     assert files == ["object-0000.json", "object-0001.json", "object-0002.json"]
     for name in files:
         assert load_shape(out / name).label == "chair"
-    data_dir = tdata.synthetic_data_dir(load_config(os.path.join(run_dir, "config.yaml")).data, run_dir)
-    test_ids = tdata.load_split_trees(data_dir, "test.txt")[0][:2]
+    data_dir = pipeline.synthetic_data_dir(load_config(os.path.join(run_dir, "config.yaml")).data, run_dir)
+    test_ids = pipeline.load_split_trees(data_dir, "test.txt")[0][:2]
     paths = [os.path.join(data_dir, f"{i}.json") for i in test_ids]
     assert _cli(["reconstruct", "--checkpoint", run_dir, *paths, "--out", str(tmp_path / "recon")]) == 0
     assert sorted(os.listdir(tmp_path / "recon")) == sorted(f"{i}.json" for i in test_ids)

@@ -51,7 +51,7 @@ def _common(p) -> None:
 def _load_split(data_dir: str, split: str):
     from jaxstruct.cli import UsageError
     from jaxstruct.io import ShapeError
-    from jaxstruct.train.data import DataError, load_split_trees
+    from jaxstruct.train.input_pipeline import DataError, load_split_trees
 
     try:
         ids, trees = load_split_trees(data_dir, split)
@@ -95,7 +95,7 @@ def run_recon(args) -> int:
     from jaxstruct.cli.sample import load_model
     from jaxstruct.eval.metrics import mean_scores, reconstruction_scores
     from jaxstruct.eval.posterior import posterior_statistics, structure_diversity
-    from jaxstruct.train.data import DataError, prepare_data_dir
+    from jaxstruct.train.input_pipeline import DataError, prepare_data_dir
     from jaxstruct.train.inference import InferenceError, posteriors, reconstruct_trees
 
     _check_points(args)

@@ -34,7 +34,8 @@ from typing import Callable, NamedTuple, Sequence
 import numpy as np
 
 from jaxstruct.train import checkpoint as ckpt
-from jaxstruct.train import data as tdata
+from jaxstruct.train import input_pipeline as pipeline
+from jaxstruct.train.input_pipeline import Prepared, assemble_batch, base_spec, encode_split
 from jaxstruct.train import sharding
 from jaxstruct.train.config import (RESUMABLE_KEYS, RunConfig, config_differences, config_to_dict,
                                     load_config, save_config)
@@ -217,46 +218,6 @@ def _progress_bar(total: int, initial: int, enabled: bool):
                 disable=not (enabled and sys.stderr.isatty()), leave=True)
 
 
-# ----------------------------------------------------------------------------- batches
-
-class Prepared(NamedTuple):
-    """A split encoded once: one single-shape TreeBatch per tree, grouped into buckets."""
-
-    trees: list
-    rows: list                 # TreeBatch with batch axis 1, per tree
-    buckets: list              # tdata.Bucket, indices into trees
-    padding: list              # per bucket: a TreeBatch row with shape_valid False
-
-
-def _encode_split(trees: list, buckets: list, sem, split: str) -> Prepared:
-    """Encode every tree with its bucket's spec (a tree the spec cannot hold fails here, naming it)."""
-    from jaxstruct.data.batch import trees_to_batch
-
-    rows: list = [None] * len(trees)
-    padding = []
-    for bucket in buckets:
-        for i in bucket.indices:
-            try:
-                rows[i] = trees_to_batch([trees[i]], bucket.spec, sem)
-            except ValueError as e:
-                raise TrainError(f"{split} shape {i}: {e}") from None
-        padding.append(_slice_rows(trees_to_batch([trees[bucket.indices[0]]], bucket.spec, sem, batch_size=2), 1))
-    return Prepared(trees, rows, list(buckets), padding)
-
-
-def _slice_rows(batch, start: int):
-    return type(batch)(*(a[start:start + 1] for a in batch))
-
-
-def assemble_batch(prepared: Prepared, planned: tdata.PlannedBatch, batch_size: int):
-    """A TreeBatch of exactly ``batch_size`` shapes: the planned trees then padding."""
-    from jaxstruct.train.physics_loss import as_model_batch
-
-    parts = [prepared.rows[i] for i in planned.indices]
-    parts += [prepared.padding[planned.bucket]] * (batch_size - len(parts))
-    return as_model_batch(type(parts[0])(*(np.concatenate(fields) for fields in zip(*parts))))
-
-
 # ----------------------------------------------------------------------------- setup
 
 class _Setup(NamedTuple):
@@ -269,14 +230,6 @@ class _Setup(NamedTuple):
     eval_step: Callable
     initial_state: object
     mesh: object               # jax.sharding.Mesh over the local devices (batch axis)
-
-
-def base_spec(config: RunConfig, sem):
-    """The TreeSpec sizes fixed by the model (children per node, semantics)."""
-    from jaxstruct.data.batch import TreeSpec
-
-    return TreeSpec(max_children=config.model.max_children, max_depth=config.model.max_depth,
-                    n_semantics=sem.n_semantics)
 
 
 def load_model_semantics(config: RunConfig):
@@ -299,22 +252,25 @@ def _setup(config: RunConfig, run_dir: str) -> _Setup:
 
     sem = load_model_semantics(config)
     try:
-        data_dir = tdata.prepare_data_dir(config.data, run_dir)
-        _, train_trees = tdata.load_split_trees(data_dir, config.data.train_split)
-        _, val_trees = tdata.load_split_trees(data_dir, config.data.val_split)
-    except (tdata.DataError, ValueError) as e:
+        data_dir = pipeline.prepare_data_dir(config.data, run_dir)
+        _, train_trees = pipeline.load_split_trees(data_dir, config.data.train_split)
+        _, val_trees = pipeline.load_split_trees(data_dir, config.data.val_split)
+    except (pipeline.DataError, ValueError) as e:
         raise TrainError(str(e)) from None
     if not train_trees or not val_trees:
         raise TrainError(f"{data_dir}: the train and val splits must not be empty "
                          f"({len(train_trees)} and {len(val_trees)} shapes)")
     try:
-        buckets = tdata.make_buckets(train_trees + val_trees, config.data.bucket_sizes,
+        buckets = pipeline.make_buckets(train_trees + val_trees, config.data.bucket_sizes,
                                      base_spec(config, sem), min_count=config.train.batch_size)
-    except tdata.DataError as e:
+    except pipeline.DataError as e:
         raise TrainError(str(e)) from None
     n_train = len(train_trees)
-    train = _encode_split(train_trees, tdata.split_buckets(buckets, 0, n_train), sem, "train")
-    val = _encode_split(val_trees, tdata.split_buckets(buckets, n_train, n_train + len(val_trees)), sem, "val")
+    try:
+        train = encode_split(train_trees, pipeline.split_buckets(buckets, 0, n_train), sem, "train")
+        val = encode_split(val_trees, pipeline.split_buckets(buckets, n_train, n_train + len(val_trees)), sem, "val")
+    except pipeline.DataError as e:
+        raise TrainError(str(e)) from None
     t = config.train
     physics = physics_settings(config, train_trees)
     optimizer, train_step, eval_step = step_functions(config.model, t.lr, t.lr_decay_every,
@@ -365,7 +321,7 @@ def step_functions(model_config, lr: float, decay_every: int, decay_rate: float,
 
 def _start_position(config: RunConfig) -> Position:
     rng = np.random.default_rng([config.train.seed, 1])
-    return Position(epoch=0, batch_in_epoch=0, epoch_rng_state=tdata.generator_state(rng),
+    return Position(epoch=0, batch_in_epoch=0, epoch_rng_state=pipeline.generator_state(rng),
                     metrics_rows=0, pending={}, pending_steps=0, last_val_step=-1)
 
 
@@ -399,7 +355,7 @@ def validate(eval_step, params, prepared: Prepared, batch_size: int, seed: int, 
     mesh = sharding.data_mesh() if mesh is None else mesh
     rows, weights = [], []
     base_key = jax.random.key(seed)
-    for k, planned in enumerate(tdata.fixed_batches(prepared.buckets, batch_size)):
+    for k, planned in enumerate(pipeline.fixed_batches(prepared.buckets, batch_size)):
         batch = sharding.shard_batch(assemble_batch(prepared, planned, batch_size), mesh)
         rows.append(_host_metrics(eval_step(params, batch, jax.random.fold_in(base_key, k))))
         weights.append(len(planned.indices))
@@ -433,7 +389,7 @@ class _Run:
                 "lr": learning_rate(self.config, n_updates), "wall_s": time.perf_counter() - self.started,
                 **values, "skipped_updates": self.n_skipped}
 
-    def train_on(self, planned: tdata.PlannedBatch, batch_number: int) -> dict[str, float]:
+    def train_on(self, planned: pipeline.PlannedBatch, batch_number: int) -> dict[str, float]:
         """One optimizer step on a planned batch, then the metrics bookkeeping."""
         t = self.config.train
         batch = sharding.shard_batch(assemble_batch(self.setup.train, planned, t.batch_size), self.setup.mesh)
@@ -541,8 +497,8 @@ def train(config: RunConfig, run_dir: str, resume: bool = False, *,
     try:
         with _StopFlag() as stop:
             while run.position.epoch < t.epochs and budget_left():
-                rng = tdata.generator_from_state(run.position.epoch_rng_state)
-                plan = tdata.plan_epoch(setup.train.buckets, t.batch_size, rng)  # replays on resume
+                rng = pipeline.generator_from_state(run.position.epoch_rng_state)
+                plan = pipeline.plan_epoch(setup.train.buckets, t.batch_size, rng)  # replays on resume
                 for k in range(run.position.batch_in_epoch, len(plan)):
                     if not budget_left():
                         break
@@ -561,7 +517,7 @@ def train(config: RunConfig, run_dir: str, resume: bool = False, *,
                 else:  # the epoch is complete
                     run.validate()
                     run.position = run.position._replace(epoch=run.position.epoch + 1, batch_in_epoch=0,
-                                                         epoch_rng_state=tdata.generator_state(rng))
+                                                         epoch_rng_state=pipeline.generator_state(rng))
                     continue
                 break  # max_steps reached inside the epoch
             if run.position.last_val_step != run.step:

@@ -1,5 +1,5 @@
-"""Training data: the data directory of a run, size buckets with one ``TreeSpec`` each, and the
-seeded batch order of every epoch.
+"""The input pipeline of training: the data directory of a run, size buckets with one
+``TreeSpec`` each, the seeded batch order of every epoch, and the padded model batches.
 
 Batches hold shapes of one bucket only, so each bucket compiles one train step. A bucket's
 spec fits every shape assigned to it (all splits, so validation and test reuse the compiled
@@ -16,7 +16,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from jaxstruct.train.config import DataConfig
+from jaxstruct.train.config import DataConfig, RunConfig
 
 SYNTHETIC_MARKER = "synthetic.json"
 
@@ -177,3 +177,51 @@ def generator_from_state(state: dict) -> np.random.Generator:
     bit_generator = getattr(np.random, state["bit_generator"])()
     bit_generator.state = state
     return np.random.Generator(bit_generator)
+
+
+# ----------------------------------------------------------------------------- model batches
+
+class Prepared(NamedTuple):
+    """A split encoded once: one single-shape TreeBatch per tree, grouped into buckets."""
+
+    trees: list
+    rows: list                 # TreeBatch with batch axis 1, per tree
+    buckets: list              # Bucket, indices into trees
+    padding: list              # per bucket: a TreeBatch row with shape_valid False
+
+
+def encode_split(trees: list, buckets: list, sem, split: str) -> Prepared:
+    """Encode every tree with its bucket's spec (a tree the spec cannot hold fails here, naming it)."""
+    from jaxstruct.data.batch import trees_to_batch
+
+    rows: list = [None] * len(trees)
+    padding = []
+    for bucket in buckets:
+        for i in bucket.indices:
+            try:
+                rows[i] = trees_to_batch([trees[i]], bucket.spec, sem)
+            except ValueError as e:
+                raise DataError(f"{split} shape {i}: {e}") from None
+        padding.append(_slice_rows(trees_to_batch([trees[bucket.indices[0]]], bucket.spec, sem, batch_size=2), 1))
+    return Prepared(trees, rows, list(buckets), padding)
+
+
+def _slice_rows(batch, start: int):
+    return type(batch)(*(a[start:start + 1] for a in batch))
+
+
+def assemble_batch(prepared: Prepared, planned: PlannedBatch, batch_size: int):
+    """A TreeBatch of exactly ``batch_size`` shapes: the planned trees then padding."""
+    from jaxstruct.train.physics_loss import as_model_batch
+
+    parts = [prepared.rows[i] for i in planned.indices]
+    parts += [prepared.padding[planned.bucket]] * (batch_size - len(parts))
+    return as_model_batch(type(parts[0])(*(np.concatenate(fields) for fields in zip(*parts))))
+
+
+def base_spec(config: RunConfig, sem):
+    """The TreeSpec sizes fixed by the model (children per node, semantics)."""
+    from jaxstruct.data.batch import TreeSpec
+
+    return TreeSpec(max_children=config.model.max_children, max_depth=config.model.max_depth,
+                    n_semantics=sem.n_semantics)
