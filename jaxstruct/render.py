@@ -25,6 +25,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
+from jaxstruct._callable_module import make_callable  # noqa: E402
 from jaxstruct.shape import box_corners  # noqa: E402
 
 # Chair leaf labels (jaxstruct/data/chair_part_semantics.txt): backs blue, seats orange, legs and
@@ -208,6 +209,37 @@ def _legend_handles(labels: Sequence[str], has_interfaces: bool, drawn_forces: t
     return handles
 
 
+def draw_scene(ax, boxes, labels, *, interfaces=(), vertices=None, normals=None, normal_forces=None,
+               grounded=None) -> list:
+    """Draw boxes ``(N, 12)`` with ``labels`` (N strings) on a matplotlib 3D axes; returns the
+    legend handles (see ``render_png`` for the arguments).
+
+    The camera looks from the front-right, slightly above; a ground square lies under the lowest point.
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 12)
+    labels = list(labels)
+    if len(labels) != len(boxes):
+        raise ValueError(f"render: {len(labels)} labels for {len(boxes)} boxes")
+    interfaces = [np.asarray(p, dtype=np.float64).reshape(-1, 3) for p in interfaces]
+    hovering = (np.zeros(len(boxes), dtype=bool) if grounded is None
+                else ~np.asarray(grounded, dtype=bool).reshape(-1))
+    corners = all_box_corners(boxes)
+    points = scene_points(boxes, interfaces, vertices)
+    ground = ground_square(points)
+    ax.view_init(elev=18, azim=-58)
+    ax.add_collection3d(Poly3DCollection([to_plot(ground)], facecolors=[(*matplotlib.colors.to_rgb(GROUND_COLOR), 0.35)],
+                                         edgecolors=[(0.5, 0.5, 0.5, 0.6)]))
+    _draw_boxes(ax, corners, labels, hovering)
+    _draw_hover_tags(ax, corners, hovering)
+    _draw_interfaces(ax, interfaces)
+    drawn_forces = (False, False)
+    if vertices is not None and normals is not None and normal_forces is not None:
+        extent = np.ptp(points, axis=0).max()
+        drawn_forces = _draw_forces(ax, vertices, normals, normal_forces, 0.2 * max(extent, 1e-3))
+    _frame_axes(ax, to_plot(np.concatenate([points, ground])))
+    return _legend_handles(labels, bool(interfaces), drawn_forces, bool(hovering.any()))
+
+
 def render_png(path, boxes, labels, *, interfaces=(), vertices=None, normals=None, normal_forces=None,
                grounded=None, title=None, size=(800, 800), dpi=100) -> Path:
     """Draw boxes ``(N, 12)`` with ``labels`` (N strings) as a PNG of ``size`` pixels; returns the path.
@@ -217,35 +249,13 @@ def render_png(path, boxes, labels, *, interfaces=(), vertices=None, normals=Non
                    (compression - tension, positive = compression): arrows of ``f n`` (the force
                    on part_b), scaled to the largest, blue for compression and red for tension
     grounded       (N,) bool: boxes with False are hatched with a dashed red outline and tagged
-    The camera looks from the front-right, slightly above; a ground square lies under the lowest point.
     """
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 12)
-    labels = list(labels)
-    if len(labels) != len(boxes):
-        raise ValueError(f"render_png: {len(labels)} labels for {len(boxes)} boxes")
-    interfaces = [np.asarray(p, dtype=np.float64).reshape(-1, 3) for p in interfaces]
-    hovering = (np.zeros(len(boxes), dtype=bool) if grounded is None
-                else ~np.asarray(grounded, dtype=bool).reshape(-1))
-    corners = all_box_corners(boxes)
-    points = scene_points(boxes, interfaces, vertices)
-    ground = ground_square(points)
-
     fig = plt.figure(figsize=(size[0] / dpi, size[1] / dpi), dpi=dpi)
     try:
         ax = fig.add_axes((0.0, 0.0, 0.74, 0.94), projection="3d")
-        ax.view_init(elev=18, azim=-58)
-        ax.add_collection3d(Poly3DCollection([to_plot(ground)], facecolors=[(*matplotlib.colors.to_rgb(GROUND_COLOR), 0.35)],
-                                             edgecolors=[(0.5, 0.5, 0.5, 0.6)]))
-        _draw_boxes(ax, corners, labels, hovering)
-        _draw_hover_tags(ax, corners, hovering)
-        _draw_interfaces(ax, interfaces)
-        drawn_forces = (False, False)
-        if vertices is not None and normals is not None and normal_forces is not None:
-            extent = np.ptp(points, axis=0).max()
-            drawn_forces = _draw_forces(ax, vertices, normals, normal_forces, 0.2 * max(extent, 1e-3))
-        _frame_axes(ax, to_plot(np.concatenate([points, ground])))
-        fig.legend(handles=_legend_handles(labels, bool(interfaces), drawn_forces, bool(hovering.any())),
-                   loc="center right", fontsize=8, frameon=False)
+        handles = draw_scene(ax, boxes, labels, interfaces=interfaces, vertices=vertices, normals=normals,
+                             normal_forces=normal_forces, grounded=grounded)
+        fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
         if title:
             fig.suptitle(title, fontsize=11)
         path = Path(path)
@@ -346,3 +356,6 @@ def export_mesh(path, boxes, labels, interfaces=()) -> Path:
     scene = shape_scene(boxes, labels, interfaces)
     scene.export(path, file_type=suffix[1:])
     return path
+
+
+make_callable(__name__)  # js.render(...) is jaxstruct.api.render (see jaxstruct._callable_module)

@@ -565,6 +565,52 @@ def test_cli_sample_reconstruct_interpolate_write_loadable_json(reference_run, t
     capsys.readouterr()
 
 
+def _same_shapes(a, b) -> bool:
+    """Same labels and structure, leaf boxes equal to float32 rounding."""
+    from jaxstruct.shape import iter_nodes
+
+    nodes_a, nodes_b = [n for _, n in iter_nodes(a)], [n for _, n in iter_nodes(b)]
+    return ([(p, n.label, len(n.children), len(n.edges)) for p, n in iter_nodes(a)]
+            == [(p, n.label, len(n.children), len(n.edges)) for p, n in iter_nodes(b)]
+            and all(np.allclose(x.box, y.box, atol=1e-5) for x, y in zip(nodes_a, nodes_b)))
+
+
+def test_python_api_model_agrees_with_the_cli_and_with_itself(reference_run, tmp_path, capsys):
+    import jaxstruct as js
+
+    run_dir, summary = reference_run
+    model = js.load_model(run_dir)
+    assert model.step == summary["steps"] and model.checkpoint == summary["checkpoint"]
+    samples = model.sample(3, seed=1)
+    assert _cli(["sample", "--checkpoint", run_dir, "--n", "3", "--seed", "1", "--out", str(tmp_path / "cli")]) == 0
+    written = [load_shape(tmp_path / "cli" / name) for name in sorted(os.listdir(tmp_path / "cli"))]
+    assert all(_same_shapes(a, b) for a, b in zip(samples, written)) and len(written) == 3
+    data_dir = pipeline.synthetic_data_dir(load_config(os.path.join(run_dir, "config.yaml")).data, run_dir)
+    paths = [os.path.join(data_dir, f"{i}.json") for i in pipeline.load_split_trees(data_dir, "test.txt")[0][:2]]
+    mu = model.encode(paths)
+    assert mu.shape == (2, model.config.model.feature_size)
+    posterior_mean, logvar = model.posterior(paths)
+    np.testing.assert_array_equal(posterior_mean, mu)
+    assert logvar.shape == mu.shape and np.all(np.isfinite(logvar))
+    reconstructions = model.reconstruct(paths)
+    assert all(_same_shapes(a, b) for a, b in zip(model.decode(mu), reconstructions))
+    ends = model.interpolate(paths[0], paths[1], steps=3)
+    assert len(ends) == 3 and _same_shapes(ends[0], reconstructions[0]) and _same_shapes(ends[2], reconstructions[1])
+    with pytest.raises(ValueError, match="at least 2 steps"):
+        model.interpolate(paths[0], paths[1], steps=1)
+    capsys.readouterr()
+
+
+def test_python_api_train_is_the_training_run(reference_run, tiny_config, tmp_path):
+    import jaxstruct as js
+
+    summary = js.train(tiny_config, tmp_path / "api")
+    assert summary["steps"] == reference_run[1]["steps"]
+    assert _leaves_equal(_final_state(str(tmp_path / "api")), _final_state(reference_run[0]))
+    shorter = js.train(tiny_config, tmp_path / "short", train={"max_steps": 4})
+    assert shorter["steps"] == 4
+
+
 def test_cli_eval_recon_and_gen(reference_run, tmp_path, capsys):
     run_dir, _ = reference_run
     recon_json = tmp_path / "recon.json"

@@ -252,8 +252,8 @@ def _print_physics(r: dict) -> None:
     print(f"  extra time   {r['extra_s'] * 1e3:.0f} ms = interfaces {r['interfaces_s'] * 1e3:.0f} ms + solve "
           f"{r['solve_s'] * 1e3:.0f} ms + gradient {r['gradient_s'] * 1e3:.0f} ms (each measured apart) + "
           f"callback {r['callback_s'] * 1e3:.0f} ms + other {r['other_s'] * 1e3:.0f} ms")
-    print(f"               (callback: the step with the host call over the step given the same interfaces, "
-          f"less the interfaces; other: the rest of the step given the interfaces)")
+    print("               (callback: the step with the host call over the step given the same interfaces, "
+          "less the interfaces; other: the rest of the step given the interfaces)")
 
 
 def run(args) -> int:

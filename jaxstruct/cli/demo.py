@@ -79,19 +79,14 @@ def run(args) -> int:
     model = load_trained(summary["checkpoint"])
     samples = sample_trees(model, args.samples, seed=args.seed)
 
-    import jax
-
-    jax.config.update("jax_enable_x64", True)  # the physics runs in float64 (training above did not)
     import numpy as np
 
-    from jaxstruct.cli.render import render_shape
+    from jaxstruct import api
     from jaxstruct.io import load_shape, save_shape
-    from jaxstruct.physics.pipeline import score_shapes
-    from jaxstruct.shape import leaf_boxes
 
     named = [(f"sample_{i:02d}", tree) for i, tree in enumerate(samples)]
     named.append(("partnet_example", load_shape(EXAMPLE_CHAIR)))
-    scores = score_shapes([leaf_boxes(s) for _, s in named], with_grad=True)
+    scores = api.physics([s for _, s in named], grad=True)  # float64 physics (training above was float32)
     shapes_dir, renders_dir = os.path.join(args.out, "samples"), os.path.join(args.out, "renders")
     os.makedirs(shapes_dir, exist_ok=True)
     os.makedirs(renders_dir, exist_ok=True)
@@ -100,7 +95,7 @@ def run(args) -> int:
         if name.startswith("sample_"):
             save_shape(shape, os.path.join(shapes_dir, f"{name}.json"))
         png = os.path.join(renders_dir, f"{name}.png")
-        render_shape(shape, png, title=f"{name}: MOI {score.moi:.3g}, HP {score.hover_penalty:.3g}", score=score)
+        api.render(score, png, title=f"{name}: MOI {score.moi:.3g}, HP {score.hover_penalty:.3g}")
         rows.append(_summary_row(name, shape, score, png))
     sampled = rows[:-1]
     overview = {

@@ -96,7 +96,7 @@ def run_recon(args) -> int:
     from jaxstruct.eval.metrics import mean_scores, reconstruction_scores
     from jaxstruct.eval.posterior import posterior_statistics, structure_diversity
     from jaxstruct.train.input_pipeline import DataError, prepare_data_dir
-    from jaxstruct.train.inference import InferenceError, posteriors, reconstruct_trees
+    from jaxstruct.train.inference import InferenceError
 
     _check_points(args)
     if args.limit is not None and args.limit < 1:
@@ -114,12 +114,12 @@ def run_recon(args) -> int:
     if args.limit is not None:
         ids, gts = ids[: args.limit], gts[: args.limit]
     try:
-        preds = reconstruct_trees(model, gts)
+        preds = model.reconstruct(gts)
     except InferenceError as e:
         raise UsageError(str(e)) from None
     per_shape = reconstruction_scores(gts, preds, n_points=args.points, seed=args.seed)
     means = mean_scores(per_shape)
-    posterior = posterior_statistics(*posteriors(model, gts))
+    posterior = posterior_statistics(*model.posterior(gts))
     diversity = structure_diversity(preds, gts)
     _write_json(args.out, {"kind": "recon", "checkpoint": model.checkpoint, "step": model.step,
                            "data": data_dir, "split": split, "n_shapes": len(gts), "n_points": args.points,

@@ -18,32 +18,9 @@ def register(sub) -> None:
     p.set_defaults(handler=run)
 
 
-def render_shape(shape, out: str, title: str | None = None, score=None):
-    """Score ``shape`` (unless a ``ShapeScore`` is given) and write its render to ``out``."""
-    from jaxstruct.physics.pipeline import score_shapes
-    from jaxstruct.render import export_mesh, render_png
-    from jaxstruct.shape import leaf_boxes, leaf_labels
-
-    boxes, labels = leaf_boxes(shape), leaf_labels(shape)
-    if score is None:
-        (score,) = score_shapes([boxes])
-    interfaces = score.interfaces
-    if out.lower().endswith(".png"):
-        from jaxstruct.geometry.interfaces import vertex_normals
-
-        render_png(out, boxes, labels, interfaces=interfaces.polygons(), vertices=interfaces.vertices,
-                   normals=vertex_normals(boxes, interfaces),
-                   normal_forces=score.compression - score.tension, grounded=score.grounded,
-                   title=title or f"MOI {score.moi:.3g}   hover penalty {score.hover_penalty:.3g}")
-    else:
-        export_mesh(out, boxes, labels, interfaces=interfaces.polygons())
-    return score
-
-
 def run(args) -> int:
-    import jax
+    from jaxstruct import api
 
-    jax.config.update("jax_enable_x64", True)
     if not args.out.lower().endswith(SUFFIXES):
         raise UsageError(f"{args.out}: unknown output type (use {', '.join(SUFFIXES)})")
     try:
@@ -52,6 +29,6 @@ def run(args) -> int:
         print(f"jaxstruct render: error: {e}", file=sys.stderr)
         return 2
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    score = render_shape(shape, args.out)
+    score = api.render(shape, args.out)
     print(f"{args.out}: moi={score.moi:.6g} hover_penalty={score.hover_penalty:.6g}")
     return 0

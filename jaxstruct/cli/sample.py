@@ -39,15 +39,15 @@ def _checkpoint_argument(parser) -> None:
 
 
 def load_model(path: str):
-    """The trained model, with checkpoint / config problems as UsageError."""
+    """The trained model (``jaxstruct.api.Model``), with checkpoint / config problems as UsageError."""
+    from jaxstruct import api
     from jaxstruct.cli import UsageError
     from jaxstruct.train.checkpoint import CheckpointError
     from jaxstruct.train.config import ConfigError
-    from jaxstruct.train.inference import load_trained
     from jaxstruct.train.loop import TrainError
 
     try:
-        return load_trained(path)
+        return api.load_model(path)
     except (CheckpointError, ConfigError, TrainError) as e:
         raise UsageError(str(e)) from None
 
@@ -83,12 +83,11 @@ def _tree_size(tree) -> str:
 
 def run_sample(args) -> int:
     from jaxstruct.cli import UsageError
-    from jaxstruct.train.inference import sample_trees
 
     if args.n < 1:
         raise UsageError(f"--n must be at least 1 (got {args.n})")
     model = load_model(args.checkpoint)
-    trees = sample_trees(model, args.n, seed=args.seed)
+    trees = model.sample(args.n, seed=args.seed)
     write_shapes(args.out, [f"object-{i:04d}.json" for i in range(len(trees))], trees)
     print(f"wrote {len(trees)} shapes to {args.out} (checkpoint step {model.step})")
     return 0
@@ -106,12 +105,12 @@ def unique_names(paths: list[str]) -> list[str]:
 
 def run_reconstruct(args) -> int:
     from jaxstruct.cli import UsageError
-    from jaxstruct.train.inference import InferenceError, reconstruct_trees
+    from jaxstruct.train.inference import InferenceError
 
     shapes = load_shapes(args.paths)
     model = load_model(args.checkpoint)
     try:
-        trees = reconstruct_trees(model, shapes)
+        trees = model.reconstruct(shapes)
     except InferenceError as e:
         raise UsageError(str(e)) from None
     names = unique_names(args.paths)
@@ -123,14 +122,14 @@ def run_reconstruct(args) -> int:
 
 def run_interpolate(args) -> int:
     from jaxstruct.cli import UsageError
-    from jaxstruct.train.inference import InferenceError, interpolate_trees
+    from jaxstruct.train.inference import InferenceError
 
     if args.steps < 2:
         raise UsageError(f"--steps must be at least 2 (got {args.steps})")
     shape_a, shape_b = load_shapes([args.a, args.b])
     model = load_model(args.checkpoint)
     try:
-        trees = interpolate_trees(model, shape_a, shape_b, args.steps)
+        trees = model.interpolate(shape_a, shape_b, args.steps)
     except InferenceError as e:
         raise UsageError(str(e)) from None
     names = [f"interp-{i:02d}.json" for i in range(len(trees))]

@@ -284,7 +284,7 @@ def free_decode(params: dict, z: jax.Array, config: ModelConfig, tables: Semanti
     """
     z = jnp.asarray(z, jnp.float32)
     b = z.shape[0]
-    n, width, c = config.decode_max_nodes, config.decode_level_width, config.max_children
+    n, width = config.decode_max_nodes, config.decode_level_width
     allowed = jnp.asarray(tables.allowed_children)
     leaf_kind = jnp.asarray(tables.leaf_kind)
     index = jnp.arange(n + 1)

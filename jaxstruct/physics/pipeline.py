@@ -36,6 +36,13 @@ class ShapeScore(NamedTuple):
     compression: np.ndarray  # (V,) per interface vertex, in interfaces.vertices order
     tension: np.ndarray  # (V,)
     grad: np.ndarray | None  # (P, 12): d(moi + hover_penalty) / d(leaf box)
+    boxes: np.ndarray | None = None  # (P, 12) float64: the leaf boxes scored
+    labels: tuple[str, ...] = ()  # (P,) their labels, where the caller gave them
+
+    @property
+    def normal_forces(self) -> np.ndarray:
+        """(V,) compression - tension per interface vertex (positive pushes the parts together)."""
+        return self.compression - self.tension
 
 
 class BucketSizes(NamedTuple):
@@ -86,9 +93,11 @@ def group_by_bucket(interfaces: list[Interfaces]) -> dict[BucketSizes, list[int]
 
 
 def score_shapes(boxes_list: list[np.ndarray], config: PhysicsConfig = PhysicsConfig(),
-                 with_grad: bool = False) -> list[ShapeScore]:
-    """MOI, Hover Penalty (and gradients) of many shapes, each given as leaf boxes (P_i, 12)."""
+                 with_grad: bool = False, labels_list: list[list[str]] | None = None) -> list[ShapeScore]:
+    """MOI, Hover Penalty (and gradients) of many shapes, each given as leaf boxes (P_i, 12)
+    (and, optionally, their labels, kept in the scores for rendering)."""
     boxes_list = [np.asarray(b, dtype=np.float64).reshape(-1, 12) for b in boxes_list]
+    labels_list = labels_list or [()] * len(boxes_list)
     interfaces = compute_interfaces_batch(boxes_list, config.contact)
     scores: list[ShapeScore | None] = [None] * len(boxes_list)
     fn = compiled_physics(config, with_grad)
@@ -99,11 +108,12 @@ def score_shapes(boxes_list: list[np.ndarray], config: PhysicsConfig = PhysicsCo
         result, grads = out if with_grad else (out, None)
         result = jax.tree.map(np.asarray, result)
         for row, i in enumerate(members):
-            scores[i] = _score(result, row, interfaces[i], None if grads is None else np.asarray(grads[row]))
+            scores[i] = _score(result, row, interfaces[i], None if grads is None else np.asarray(grads[row]),
+                               boxes_list[i], tuple(labels_list[i]))
     return scores
 
 
-def _score(result: PhysicsResult, row: int, interfaces: Interfaces, grad) -> ShapeScore:
+def _score(result: PhysicsResult, row: int, interfaces: Interfaces, grad, boxes, labels) -> ShapeScore:
     n_parts, n_verts = interfaces.n_parts, len(interfaces.vert_iface)
     return ShapeScore(moi=float(result.moi[row]), hover_penalty=float(result.hover_penalty[row]),
                       residual=float(result.residual[row]), relaxed_value=float(result.relaxed_value[row]),
@@ -111,7 +121,7 @@ def _score(result: PhysicsResult, row: int, interfaces: Interfaces, grad) -> Sha
                       grounded=interfaces.grounded.copy(), interfaces=interfaces,
                       compression=result.compression[row, :n_verts],
                       tension=result.tension[row, :n_verts],
-                      grad=None if grad is None else grad[:n_parts])
+                      grad=None if grad is None else grad[:n_parts], boxes=boxes, labels=labels)
 
 
 def host_force_system(boxes: np.ndarray, interfaces: Interfaces,

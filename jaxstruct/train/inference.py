@@ -81,8 +81,7 @@ def decode_latents(model: TrainedModel, z: np.ndarray, batch_size: int = DEFAULT
 def _batches_by_bucket(model: TrainedModel, trees: Sequence[Node], batch_size: int):
     """``(indices, TreeBatch)`` pairs covering ``trees``, one spec per size bucket."""
     from jaxstruct.data.batch import trees_to_batch
-    from jaxstruct.train.input_pipeline import make_buckets
-    from jaxstruct.train.input_pipeline import base_spec
+    from jaxstruct.train.input_pipeline import base_spec, make_buckets
 
     spec = base_spec(model.config, model.sem)
     for bucket in make_buckets(list(trees), model.config.data.bucket_sizes, spec, min_count=1):
