@@ -1,8 +1,10 @@
-"""``jaxstruct moi PATH... [--json] [--grad]``: MOI and Hover Penalty of shape files (float64)."""
+"""``jaxstruct moi PATH... [--json] [--grad] [--export DIR]``: MOI and Hover Penalty of shape files
+(float64); ``--export`` also writes each shape's force system (``jaxstruct.physics.export``)."""
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 from jaxstruct.io import ShapeError, load_shape
@@ -19,6 +21,9 @@ def register(sub) -> None:
                    help=f"friction coefficient (default {FRICTION_COEFFICIENT})")
     p.add_argument("--contact-tol", type=float, default=None, help="contact tolerance (shape units)")
     p.add_argument("--ground-tol", type=float, default=None, help="ground tolerance (shape units)")
+    p.add_argument("--export", metavar="DIR", default=None,
+                   help="also write each shape's force system to DIR/STEM.forces.json "
+                        "(convention in the file and the README)")
     p.set_defaults(handler=run)
 
 
@@ -51,7 +56,12 @@ def run(args) -> int:
         except ShapeError as e:
             print(f"jaxstruct moi: error: {e}", file=sys.stderr)
             failed = True
-    scores = score_shapes([leaf_boxes(s) for _, s in loaded], physics_config(args), with_grad=args.grad)
+    config = physics_config(args)
+    boxes_list = [leaf_boxes(s) for _, s in loaded]
+    scores = score_shapes(boxes_list, config, with_grad=args.grad)
+    if args.export is not None:
+        exported = export_force_systems(args.export, [path for path, _ in loaded], boxes_list, scores, config)
+        failed = failed or not exported
     records = []
     for (path, _), score in zip(loaded, scores):
         record = {"path": path, "moi": score.moi, "hover_penalty": score.hover_penalty,
@@ -73,3 +83,31 @@ def run(args) -> int:
                 for row in r["grad"]:
                     print("  grad " + " ".join(f"{v:.6g}" for v in row))
     return 2 if failed else 0
+
+
+def export_force_systems(directory: str, paths: list[str], boxes_list, scores, config) -> bool:
+    """Write ``DIRECTORY/STEM.forces.json`` for every scored shape; a shape that cannot be
+    written gets one line on stderr naming its file and the others are still written.
+    Returns whether all were written."""
+    from jaxstruct.physics.export import export_path, force_system_record, write_force_system
+
+    try:
+        os.makedirs(directory, exist_ok=True)
+    except OSError as e:
+        print(f"jaxstruct moi: error: {directory}: cannot create export directory ({e.strerror or e})",
+              file=sys.stderr)
+        return False
+    written_by: dict[str, str] = {}
+    ok = True
+    for path, boxes, score in zip(paths, boxes_list, scores):
+        target = export_path(directory, path)
+        try:
+            if target in written_by:
+                raise ValueError(f"its export {target} would overwrite that of {written_by[target]}")
+            write_force_system(force_system_record(boxes, score, config, source=path), target)
+            written_by[target] = path
+        except (OSError, ValueError) as e:
+            reason = f"{e.strerror} ({target})" if isinstance(e, OSError) and e.strerror else str(e)
+            print(f"jaxstruct moi: error: {path}: not exported: {reason}", file=sys.stderr)
+            ok = False
+    return ok
