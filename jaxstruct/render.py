@@ -241,7 +241,7 @@ def draw_scene(ax, boxes, labels, *, interfaces=(), vertices=None, normals=None,
 
 
 def render_png(path, boxes, labels, *, interfaces=(), vertices=None, normals=None, normal_forces=None,
-               grounded=None, title=None, size=(800, 800), dpi=100) -> Path:
+               grounded=None, title=None, size=(800, 800), dpi=100, legend: bool = True) -> Path:
     """Draw boxes ``(N, 12)`` with ``labels`` (N strings) as a PNG of ``size`` pixels; returns the path.
 
     interfaces     polygons, each (k, 3), drawn filled
@@ -249,13 +249,15 @@ def render_png(path, boxes, labels, *, interfaces=(), vertices=None, normals=Non
                    (compression - tension, positive = compression): arrows of ``f n`` (the force
                    on part_b), scaled to the largest, blue for compression and red for tension
     grounded       (N,) bool: boxes with False are hatched with a dashed red outline and tagged
+    legend         the label colours, interfaces, forces and hovering explained at the right
     """
     fig = plt.figure(figsize=(size[0] / dpi, size[1] / dpi), dpi=dpi)
     try:
-        ax = fig.add_axes((0.0, 0.0, 0.74, 0.94), projection="3d")
+        ax = fig.add_axes((0.0, 0.0, 0.74 if legend else 1.0, 0.94 if title else 1.0), projection="3d")
         handles = draw_scene(ax, boxes, labels, interfaces=interfaces, vertices=vertices, normals=normals,
                              normal_forces=normal_forces, grounded=grounded)
-        fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
+        if legend:
+            fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
         if title:
             fig.suptitle(title, fontsize=11)
         path = Path(path)

@@ -119,7 +119,8 @@ def test_enable_then_the_environment_variable_turns_it_off(monkeypatch, tmp_path
     ["interpolate", "--checkpoint", "R", "A.json", "B.json", "--out", "D"],
     ["eval", "recon", "--checkpoint", "R", "--out", "F.json"],
     ["eval", "gen", "--samples", "S", "--data", "D", "--out", "F.json"],
-    ["moi", "A.json"], ["render", "A.json", "--out", "F.png"], ["bench", "train"], ["bench", "moi"],
+    ["moi", "A.json"], ["render", "A.json", "--out", "F.png"], ["gallery", "S", "--out", "D"],
+    ["bench", "train"], ["bench", "moi"],
 ])
 def test_every_command_takes_no_compile_cache_before_or_after_it(argv):
     parser = build_parser()
