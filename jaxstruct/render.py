@@ -14,19 +14,16 @@ import re
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
+import matplotlib.colors
+import numpy as np
+import trimesh
+from matplotlib.figure import Figure  # files are drawn without pyplot: no backend is chosen here
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import trimesh  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
-from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
-
-from jaxstruct._callable_module import make_callable  # noqa: E402
-from jaxstruct.shape import box_corners  # noqa: E402
+from jaxstruct._callable_module import make_callable
+from jaxstruct.shape import box_corners
 
 # Chair leaf labels (jaxstruct/data/chair_part_semantics.txt): backs blue, seats orange, legs and
 # bases green, arms purple, heads pink, small hardware grey.
@@ -251,19 +248,16 @@ def render_png(path, boxes, labels, *, interfaces=(), vertices=None, normals=Non
     grounded       (N,) bool: boxes with False are hatched with a dashed red outline and tagged
     legend         the label colours, interfaces, forces and hovering explained at the right
     """
-    fig = plt.figure(figsize=(size[0] / dpi, size[1] / dpi), dpi=dpi)
-    try:
-        ax = fig.add_axes((0.0, 0.0, 0.74 if legend else 1.0, 0.94 if title else 1.0), projection="3d")
-        handles = draw_scene(ax, boxes, labels, interfaces=interfaces, vertices=vertices, normals=normals,
-                             normal_forces=normal_forces, grounded=grounded)
-        if legend:
-            fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
-        if title:
-            fig.suptitle(title, fontsize=11)
-        path = Path(path)
-        fig.savefig(path, dpi=dpi, facecolor="white")
-    finally:
-        plt.close(fig)
+    fig = Figure(figsize=(size[0] / dpi, size[1] / dpi), dpi=dpi)
+    ax = fig.add_axes((0.0, 0.0, 0.74 if legend else 1.0, 0.94 if title else 1.0), projection="3d")
+    handles = draw_scene(ax, boxes, labels, interfaces=interfaces, vertices=vertices, normals=normals,
+                         normal_forces=normal_forces, grounded=grounded)
+    if legend:
+        fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    path = Path(path)
+    fig.savefig(path, dpi=dpi, facecolor="white")
     return path
 
 
@@ -279,27 +273,24 @@ def render_grid(path, shapes, *, row_titles=(), column_titles=(), cell=(260, 260
     n_rows, n_cols = len(rows), max((len(r) for r in rows), default=0)
     if not n_rows or not n_cols:
         raise ValueError("render_grid: no shapes")
-    fig = plt.figure(figsize=(n_cols * cell[0] / dpi, n_rows * cell[1] / dpi), dpi=dpi)
-    try:
-        for i, row in enumerate(rows):
-            for j, shape in enumerate(row):
-                if shape is None:
-                    continue
-                ax = fig.add_subplot(n_rows, n_cols, i * n_cols + j + 1, projection="3d")
-                ax.view_init(elev=18, azim=-58)
-                corners = all_box_corners(leaf_boxes(shape))
-                _draw_boxes(ax, corners, leaf_labels(shape), np.zeros(len(corners), bool))
-                _frame_axes(ax, to_plot(corners.reshape(-1, 3)))
-                if i == 0 and j < len(column_titles):
-                    ax.set_title(column_titles[j], fontsize=8)
-                if j == 0 and i < len(row_titles):
-                    ax.text2D(-0.05, 0.5, row_titles[i], transform=ax.transAxes, rotation=90,
-                              va="center", ha="right", fontsize=9)
-        fig.subplots_adjust(left=0.03, right=0.99, top=0.95, bottom=0.01, wspace=0.0, hspace=0.05)
-        path = Path(path)
-        fig.savefig(path, dpi=dpi, facecolor="white")
-    finally:
-        plt.close(fig)
+    fig = Figure(figsize=(n_cols * cell[0] / dpi, n_rows * cell[1] / dpi), dpi=dpi)
+    for i, row in enumerate(rows):
+        for j, shape in enumerate(row):
+            if shape is None:
+                continue
+            ax = fig.add_subplot(n_rows, n_cols, i * n_cols + j + 1, projection="3d")
+            ax.view_init(elev=18, azim=-58)
+            corners = all_box_corners(leaf_boxes(shape))
+            _draw_boxes(ax, corners, leaf_labels(shape), np.zeros(len(corners), bool))
+            _frame_axes(ax, to_plot(corners.reshape(-1, 3)))
+            if i == 0 and j < len(column_titles):
+                ax.set_title(column_titles[j], fontsize=8)
+            if j == 0 and i < len(row_titles):
+                ax.text2D(-0.05, 0.5, row_titles[i], transform=ax.transAxes, rotation=90,
+                          va="center", ha="right", fontsize=9)
+    fig.subplots_adjust(left=0.03, right=0.99, top=0.95, bottom=0.01, wspace=0.0, hspace=0.05)
+    path = Path(path)
+    fig.savefig(path, dpi=dpi, facecolor="white")
     return path
 
 

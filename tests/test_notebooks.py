@@ -1,0 +1,34 @@
+"""The notebooks run top to bottom on the embedded data (small settings), and are stored without outputs."""
+import os
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+NOTEBOOKS = sorted(f for f in os.listdir(os.path.join(REPO, "notebooks")) if f.endswith(".ipynb"))
+
+
+def test_the_notebooks_are_the_documented_ones_and_stored_without_outputs():
+    assert NOTEBOOKS == ["01_physics_walkthrough.ipynb", "02_train_and_sample.ipynb"]
+    with open(os.path.join(REPO, "README.md"), encoding="utf-8") as f:
+        readme = f.read()
+    for name in NOTEBOOKS:
+        nb = nbformat.read(os.path.join(REPO, "notebooks", name), as_version=4)
+        nbformat.validate(nb)
+        code = [c for c in nb.cells if c.cell_type == "code"]
+        assert code and all(not c.outputs and c.execution_count is None for c in code), name
+        assert f"notebooks/{name}" in readme, f"the README links {name}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NOTEBOOKS)
+def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch):
+    monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_SMALL", "1")
+    monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_OUT", str(tmp_path))
+    nb = nbformat.read(os.path.join(REPO, "notebooks", name), as_version=4)
+    NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": REPO}}).execute()
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
+    assert not errors
+    images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
+    assert len(images) >= 4, "the figures were drawn"
