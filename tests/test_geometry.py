@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from jaxstruct.geometry.boxes import box_frames, candidate_pairs, separating_gap
+from jaxstruct.geometry.boxes import box_frames, candidate_pairs, corners, separating_gap
 from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces, vertex_normals
 from jaxstruct.shape import make_box
 from shapes import box_solid, polygon_area, random_rotation, rot_z, section_polygon
@@ -38,7 +38,7 @@ def test_stacked_cubes_interface_is_the_shared_square_at_mid_penetration():
     polygon = interfaces.polygons()[k]
     assert len(polygon) == 4
     np.testing.assert_allclose(polygon[:, 1], 0.99)  # middle of the overlap [0.98, 1.0]
-    grow = 0.01 / 2
+    grow = ContactConfig().rel_tol * np.sqrt(3) / 2  # overlapping: not moved; grown by rel_tol / 2 of the diagonal
     assert polygon[:, 0].min() == pytest.approx(-0.2 - grow) and polygon[:, 0].max() == pytest.approx(0.5 + grow)
     normal = vertex_normals(two_cubes(-0.02, dx=0.3), interfaces)[interfaces.vert_iface == k]
     np.testing.assert_allclose(np.abs(normal), [[0, 1, 0]] * 4, atol=1e-12)
@@ -75,18 +75,21 @@ def test_interfaces_do_not_depend_on_part_order():
 
 def test_tilted_box_touches_the_ground_near_its_lowest_edge():
     """A 0.2 x 1 x 0.3 box at (0, 1, 0), tilted 20 degrees about z, on the ground. By hand (s, c =
-    sin, cos 20°): its lowest edge (along z) is at y0 = 1 - 0.1 s - 0.5 c; the ground's top sits
-    ground_tol - contact_tol = 0.01 above it, so the section plane is y0 + 0.005 (the middle of
-    that overlap). Grown by 0.005 a side, the box's lowest edge P = centre + 0.105 x - 0.505 y lies
-    dh = 0.005 (1 + s + c) below the plane; the faces through it rise along -x = (-c, s) and
-    y = (s, c), so the plane cuts them at x = P_x - dh c / s and P_x + dh s / c, for |z| <= 0.155."""
+    sin, cos 20°): its lowest edge (along z) is at y0 = 1 - 0.1 s - 0.5 c, where the ground's top
+    is, so the section plane is y0 and the box is not moved. Grown by g = rel_tol / 2 of its
+    diagonal = 0.005 sqrt(1.13) a side, its lowest edge P = centre + (0.1 + g) x - (0.5 + g) y lies
+    dh = g (s + c) below the plane; the faces through it rise along -x = (-c, s) and
+    y = (s, c), so the plane cuts them at x = P_x - dh c / s and P_x + dh s / c, for |z| <= 0.15 + g."""
     s, c = np.sin(np.radians(20)), np.cos(np.radians(20))
     x, y = rot_z(np.radians(20))
     interfaces = compute_interfaces(np.stack([make_box((0, 1.0, 0), (0.2, 1.0, 0.3), x, y)]))
     assert interfaces.n_interfaces == 1 and interfaces.grounded[0]
-    height = 1 - 0.1 * s - 0.5 * c + 0.005
-    edge_x, dh = 0.105 * c - 0.505 * s, 0.005 * (1 + s + c)
-    expected = [(x_cut, height, z) for x_cut in (edge_x - dh * c / s, edge_x + dh * s / c) for z in (-0.155, 0.155)]
+    assert ContactConfig().rel_tol == 1e-2
+    height = 1 - 0.1 * s - 0.5 * c
+    g = 0.005 * np.sqrt(0.2**2 + 1 + 0.3**2)
+    edge_x, dh = (0.1 + g) * c - (0.5 + g) * s, g * (s + c)
+    expected = [(x_cut, height, z) for x_cut in (edge_x - dh * c / s, edge_x + dh * s / c)
+                for z in (-0.15 - g, 0.15 + g)]
     polygon = interfaces.polygons()[0]
     assert len(polygon) == 4
     np.testing.assert_allclose(polygon[np.lexsort((polygon[:, 2], polygon[:, 0]))], expected, atol=1e-12)
@@ -94,15 +97,21 @@ def test_tilted_box_touches_the_ground_near_its_lowest_edge():
 
 def test_interface_polygons_equal_the_section_of_the_3d_boolean_intersection():
     """The interface polygon (found as manifold3d's 2D intersection of each box's cross-section)
-    is the cross-section of the two grown boxes' 3D Boolean intersection, for tilted boxes too."""
+    is the cross-section of the 3D Boolean intersection of the two boxes moved together along the
+    normal by their gap there and grown by rel_tol / 2 of the pair's size (the smaller diagonal),
+    for tilted boxes, apart or interpenetrating."""
     rng = np.random.default_rng(7)
     config = ContactConfig()
-    checked = 0
+    checked, apart = 0, 0
     for _ in range(40):
         x1, y1 = random_rotation(rng, 0.3)
         x2, y2 = random_rotation(rng, 0.3)
-        lower = make_box((0, 0.25, 0), (0.6, 0.5, 0.4), x1, y1)
         upper = make_box(rng.uniform(-0.2, 0.2, 3) + [0, 0.65, 0], rng.uniform(0.2, 0.6, 3), x2, y2)
+        resting = rng.uniform() < 0.5  # the upper box a small gap above the lower one's top face (or in it)
+        lower = make_box((0, 0.25, 0), (1.6, 0.5, 1.4) if resting else (0.6, 0.5, 0.4), x1, y1)
+        if resting:
+            along = corners(box_frames(np.stack([lower, upper]))) @ y1
+            upper[:3] += (along[0].max() - along[1].min() + rng.uniform(-0.01, 0.008)) * y1
         boxes = np.stack([lower, upper])
         interfaces = compute_interfaces(boxes, config)
         frames = box_frames(boxes)
@@ -114,8 +123,15 @@ def test_interface_polygons_equal_the_section_of_the_3d_boolean_intersection():
             basis = frames.axes[owner][:, [(axis + 1) % 3, (axis + 2) % 3, axis]]
             polygon = interfaces.polygons()[k]
             height = float(polygon[0] @ basis[:, 2])
-            solids = [box_solid(frames.centers[i], frames.half_sizes[i], frames.axes[i], config.contact_tol)
-                      for i in (a, b)]
+            assert interfaces.closes_gap[k] and interfaces.grow_per_size[k] == config.rel_tol / 2
+            # a lies below b along the normal n: the gap is b's lowest minus a's highest
+            n = interfaces.sign[k] * basis[:, 2]
+            along = [corners(box_frames(boxes[i:i + 1]))[0] @ n for i in (a, b)]
+            gap = max(along[1].min() - along[0].max(), 0.0)
+            apart += gap > 0
+            grow = config.rel_tol * min(np.linalg.norm(boxes[a, 3:6]), np.linalg.norm(boxes[b, 3:6]))  # both sides
+            solids = [box_solid(frames.centers[i] + step * gap / 2 * n, frames.half_sizes[i], frames.axes[i], grow)
+                      for i, step in ((a, 1.0), (b, -1.0))]
             expected = section_polygon(solids[0] ^ solids[1], basis, height)
             local = polygon @ basis[:, :2]
             assert polygon_area(local) == pytest.approx(polygon_area(expected), rel=1e-6)
@@ -123,7 +139,7 @@ def test_interface_polygons_equal_the_section_of_the_3d_boolean_intersection():
             gaps = np.linalg.norm(local[:, None, :] - expected[None, :, :], axis=2).min(axis=1)
             assert gaps.max() < 1e-7
             checked += 1
-    assert checked >= 20
+    assert checked >= 20 and apart >= 5
 
 
 def test_batched_interfaces_equal_one_shape_at_a_time():

@@ -107,7 +107,7 @@ def test_physics_gradient_into_the_network_matches_central_differences(config, b
     rng = np.random.default_rng(0)
     direction = jax.tree.map(lambda x: jnp.asarray(rng.standard_normal(x.shape), x.dtype), params)
     along = sum(float(jnp.sum(g * d)) for g, d in zip(jax.tree.leaves(grads), jax.tree.leaves(direction)))
-    for h in (3e-4, 1e-4):  # small enough that no contact changes, large for float32 boxes
+    for h in (1e-4, 3e-5):  # small enough that no contact changes (3e-4 changes some), large for float32 boxes
         plus = float(f(jax.tree.map(lambda p, d: p + h * d, params, direction)))
         minus = float(f(jax.tree.map(lambda p, d: p - h * d, params, direction)))
         assert (plus - minus) / (2 * h) == pytest.approx(along, rel=2e-3)

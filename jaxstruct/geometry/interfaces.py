@@ -2,20 +2,29 @@
 
 The rule, deterministic and independent of part order:
 
-1. The ground is a box whose top lies ``ground_tol - contact_tol`` above the lowest point of the
-   shape. Every box is grown by ``contact_tol / 2`` on each side, so two parts whose gap is below
-   ``contact_tol`` touch, and a part touches the ground when its lowest point is less than
-   ``ground_tol`` above the shape's lowest point.
+1. Which parts touch (generous, for the Hover Penalty's *grounded*): two parts whose gap is below
+   ``contact_tol``, and a part and the ground when its lowest point is less than ``ground_tol``
+   above the shape's lowest point. The ground is a box whose top is the shape's lowest point.
 2. Candidate pairs: an axis-aligned broad phase, then the 15-axis separating-axis test (SAT).
 3. Normal: among the six face axes of the two boxes (the ground's +y for ground contacts), the one
    with the smallest push-out depth ``min(hi_a - lo_b, hi_b - lo_a)``: the least translation
    that separates them, which stays right when parts interpenetrate deeply. Ties are broken by
    the boxes' parameters, never by their order.
-4. The interface is the cross-section of the intersection volume of the grown boxes by the
-   plane normal to that axis through the middle of the overlap interval along it: manifold3d's
-   Boolean intersection of the two boxes' cross-sections (the same polygon, found in 2D). Its vertices (at most 8 for two boxes) are kept with the two face planes each lies on, so
-   JAX can recompute every vertex from the box parameters (``jaxstruct.physics.system``) and
-   gradients reach centres, sizes and axes.
+4. Where they touch (tight, for the forces): the two boxes are moved towards each other along the
+   normal by half their gap along it each (not at all when they overlap along it), so that they
+   just meet, and grown by ``rel_tol / 2`` of the pair's size a side (the smaller of the two
+   boxes' diagonals: smooth in the box sizes). The interface is the cross-section of the
+   intersection volume of these boxes by the plane normal to the axis through the middle of the
+   boxes' overlap interval along it: manifold3d's Boolean intersection of the two boxes'
+   cross-sections (the same polygon, found in 2D). Parallel faces a small gap apart keep their
+   whole overlap; a box tilted by θ on an edge gets a strip
+   ``rel_tol · size · (sin θ + cos θ) / (2 sin θ cos θ)`` wide; interpenetrating parts keep the
+   section of their intersection. A pair this leaves without a polygon (one too small for
+   ``min_area``, say) is clipped again as before this rule: both boxes grown by
+   ``contact_tol / 2`` a side (a ground pair still moved onto the ground). Each polygon's
+   vertices (at most 8 for two boxes) are kept with the two face planes each lies on and the
+   pair's rule, so JAX can recompute every vertex from the box parameters
+   (``jaxstruct.physics.system``) and gradients reach centres, sizes and axes.
 """
 
 from __future__ import annotations
@@ -38,6 +47,7 @@ class ContactConfig(NamedTuple):
     ground_extent: float = 100.0  # half size of the ground box
     min_area: float = 1e-10  # interfaces of smaller area are dropped
     plane_tol: float = 1e-7  # a vertex lies on a face plane within this distance
+    rel_tol: float = 1e-2  # contact polygons: touching boxes grown by this fraction of their size
 
 
 class Interfaces(NamedTuple):
@@ -46,6 +56,10 @@ class Interfaces(NamedTuple):
     Per interface (I of them): ``part_a``, ``part_b`` (I,) int, the normal points from a into b;
     ``owner`` (I,) int, the box whose face axis ``axis`` (I,) int gives the normal;
     ``other`` (I,) the other box; ``sign`` (I,) float, ±1, normal = sign * owner axis.
+    The rule the polygon was clipped with (module docstring, point 4), per interface: both boxes
+    grown by ``grow_per_size`` (I,) float times the pair's size plus ``grow_fixed`` (I,) float a
+    side, after being moved together along the normal by their gap there when ``closes_gap`` (I,)
+    bool.
     Per vertex (V of them): ``vert_iface`` (V,) int; ``vert_planes`` (V, 2, 2) int, two
     (box, face) pairs whose planes, with the section plane, define the vertex;
     ``vertices`` (V, 3) float, the positions computed here.
@@ -58,6 +72,9 @@ class Interfaces(NamedTuple):
     other: np.ndarray
     axis: np.ndarray
     sign: np.ndarray
+    grow_per_size: np.ndarray
+    grow_fixed: np.ndarray
+    closes_gap: np.ndarray
     vert_iface: np.ndarray
     vert_planes: np.ndarray
     vertices: np.ndarray
@@ -78,7 +95,7 @@ class Interfaces(NamedTuple):
 
 def with_ground(frames: BoxFrames, config: ContactConfig) -> BoxFrames:
     """The frames of one shape with its ground box appended as index P: axis-aligned, centred
-    under the parts' mean, its top ``ground_tol - contact_tol`` above their lowest point."""
+    under the parts' mean, its top at their lowest point."""
     lowest = corners(frames)[..., 1].min(axis=1)
     return _with_grounds(frames, lowest, _BatchLayout.of([len(frames.centers)]), config)
 
@@ -92,9 +109,9 @@ def compute_interfaces_batch(boxes_list: list[np.ndarray], config: ContactConfig
     """``compute_interfaces`` of many shapes (each leaf boxes (P_i, 12)) at once.
 
     Everything but the polygon clipping is vectorised over the candidate pairs of all shapes
-    together; the clipping is manifold3d's, pair by pair (the cross-section of each grown box
-    by the pair's section plane, then their Boolean intersection: the section of the two
-    boxes' intersection volume).
+    together; the clipping is manifold3d's, pair by pair (the cross-section of each moved and
+    grown box by the pair's section plane, then their Boolean intersection: the section of the
+    two boxes' intersection volume).
     """
     shapes = [np.asarray(b, dtype=np.float64).reshape(-1, 12) for b in boxes_list]
     layout = _BatchLayout.of([len(b) for b in shapes])
@@ -110,12 +127,13 @@ def compute_interfaces_batch(boxes_list: list[np.ndarray], config: ContactConfig
     base = layout.base
     sizes = layout.sizes
     found: list[list] = [[] for _ in shapes]
-    for m, owner, other, axis, sign, planes, positions in _pair_interfaces(frames, ranks, is_ground, pairs, config):
+    for m, owner, other, axis, sign, rule, planes, positions in _pair_interfaces(frames, ranks, is_ground, pairs,
+                                                                                config):
         g = base[shape_of[m]]
         local_planes = planes.copy()
         local_planes[..., 0] -= g
         found[shape_of[m]].append((int(pairs[m, 0] - g), int(pairs[m, 1] - g), int(owner - g), int(other - g),
-                                   int(axis), float(sign), local_planes, positions))
+                                   int(axis), float(sign), *rule, local_planes, positions))
     return [_assemble(rows, int(n)) for rows, n in zip(found, sizes)]
 
 
@@ -159,10 +177,10 @@ def _per_shape(reduce, values: np.ndarray, layout: _BatchLayout, empty: float) -
 
 def _with_grounds(parts: BoxFrames, lowest: np.ndarray, layout: _BatchLayout, config: ContactConfig) -> BoxFrames:
     """All shapes' frames in the global layout, each shape's ground box after its parts: under
-    the shape's mean centre, its top ``ground_tol - contact_tol`` above the shape's lowest point."""
+    the shape's mean centre, its top at the shape's lowest point."""
     g = config.ground_extent
     mean = _per_shape(np.add, parts.centers, layout, 0.0) / np.maximum(layout.sizes, 1)[:, None]
-    top = _per_shape(np.minimum, lowest, layout, 0.0) + config.ground_tol - config.contact_tol
+    top = _per_shape(np.minimum, lowest, layout, 0.0)
     centers = np.empty((layout.n_boxes, 3))
     half_sizes = np.full((layout.n_boxes, 3), g)
     axes = np.tile(np.eye(3), (layout.n_boxes, 1, 1))
@@ -203,37 +221,128 @@ def _upper_pairs(n: int) -> np.ndarray:
     return np.stack(np.triu_indices(n, k=1), axis=1).astype(np.int64)
 
 
+class _PairGeometry(NamedTuple):
+    """The section plane of each candidate pair (M of them) and how the two boxes sit across it.
+
+    owner, other, axis (M,) int and sign (M,) float as in ``Interfaces``; u, e1, e2 (M, 3): the
+    owner's face axis (the plane's normal) and its two other axes; height (M,): the plane
+    ``u·x = height`` through the middle of the boxes' overlap along u; gap (M,): how far apart
+    their intervals along u are (negative where they overlap); toward (M,): +1 where the other
+    box lies on the +u side of the owner, else -1; size (M,): the smaller of the two boxes'
+    diagonals.
+    """
+
+    owner: np.ndarray
+    other: np.ndarray
+    axis: np.ndarray
+    sign: np.ndarray
+    u: np.ndarray
+    e1: np.ndarray
+    e2: np.ndarray
+    height: np.ndarray
+    gap: np.ndarray
+    toward: np.ndarray
+    size: np.ndarray
+
+    def rows(self, rows: np.ndarray) -> "_PairGeometry":
+        return _PairGeometry(*(x[rows] for x in self))
+
+
+class _ClipRule(NamedTuple):
+    """Where each pair's boxes are put before clipping (module docstring, point 4), (M,) each:
+    grown by ``grow_per_size`` times the pair's size plus ``grow_fixed`` a side, after moving
+    towards each other by half their gap along u each where ``closes_gap``."""
+
+    grow_per_size: np.ndarray
+    grow_fixed: np.ndarray
+    closes_gap: np.ndarray
+
+    def rows(self, rows: np.ndarray) -> "_ClipRule":
+        return _ClipRule(*(x[rows] for x in self))
+
+    def grow(self, geometry: _PairGeometry) -> np.ndarray:
+        """Growth a side of both boxes, (M,)."""
+        return self.grow_per_size * geometry.size + self.grow_fixed
+
+    def owner_shift(self, geometry: _PairGeometry) -> np.ndarray:
+        """How far the owner moves along u, (M,); the other box moves as far the other way."""
+        return np.where(self.closes_gap, geometry.toward * np.maximum(geometry.gap, 0.0) / 2, 0.0)
+
+
+def _pair_geometry(frames: BoxFrames, ranks: np.ndarray, pairs: np.ndarray, is_ground: np.ndarray) -> _PairGeometry:
+    """The section plane and gap of each candidate pair (M, 2) of global box indices."""
+    owner, axis, sign = _normal_axes(frames, ranks, pairs, is_ground)
+    other = np.where(owner == pairs[:, 0], pairs[:, 1], pairs[:, 0])
+    u = frames.axes[owner, :, axis]  # (M, 3)
+    lo_o, hi_o = projection_intervals(_subset(frames, owner), u)
+    lo_x, hi_x = projection_intervals(_subset(frames, other), u)
+    up, down = lo_x - hi_o, lo_o - hi_x  # the gap if the other is above / below the owner along u
+    diagonal = 2 * np.linalg.norm(frames.half_sizes, axis=1)
+    return _PairGeometry(owner, other, axis, sign, u, frames.axes[owner, :, (axis + 1) % 3],
+                         frames.axes[owner, :, (axis + 2) % 3],
+                         (np.maximum(lo_o, lo_x) + np.minimum(hi_o, hi_x)) / 2, np.maximum(up, down),
+                         np.where(up >= down, 1.0, -1.0), np.minimum(diagonal[owner], diagonal[other]))
+
+
 def _pair_interfaces(frames, ranks, is_ground, pairs, config):
-    """For each candidate pair (global box indices) that touches: ``(pair row, owner, other,
-    axis, sign, planes (k, 2, 2), vertex positions (k, 3))``."""
+    """For each candidate pair (global box indices) that touches, in pair order: ``(pair row,
+    owner, other, axis, sign, rule (grow_per_size, grow_fixed, closes_gap), planes (k, 2, 2),
+    vertex positions (k, 3))``. Every pair is clipped with the tight rule; the few it leaves
+    without a polygon are clipped again with the generous one."""
     if len(pairs) == 0:
         return []
-    normals, offsets = face_planes(frames, config.contact_tol / 2)
-    owner, axis, sign = _normal_axes(frames, ranks, pairs, is_ground)
-    u = frames.axes[owner, :, axis]  # (M, 3)
-    lo_a, hi_a = projection_intervals(_subset(frames, pairs[:, 0]), u)
-    lo_b, hi_b = projection_intervals(_subset(frames, pairs[:, 1]), u)
-    height = (np.maximum(lo_a, lo_b) + np.minimum(hi_a, hi_b)) / 2
-    e1 = frames.axes[owner, :, (axis + 1) % 3]
-    e2 = frames.axes[owner, :, (axis + 2) % 3]
-    sections = _sections(frames, pairs, u, height, e1, e2, config)
+    n = len(pairs)
+    geometry = _pair_geometry(frames, ranks, pairs, is_ground)
+    planes = face_planes(frames)
+    tight = _ClipRule(np.full(n, config.rel_tol / 2), np.zeros(n), np.ones(n, bool))
+    found = _clipped(frames, planes, ranks, is_ground, pairs, geometry, tight, np.arange(n), config)
+    missing = np.setdiff1d(np.arange(n), np.array([f[0] for f in found], np.int64))
+    generous = _ClipRule(np.zeros(n), np.full(n, config.contact_tol / 2), is_ground[pairs].any(axis=1))
+    found += _clipped(frames, planes, ranks, is_ground, pairs, geometry, generous, missing, config)
+    return sorted(found, key=lambda row: row[0])
+
+
+def _clipped(frames, planes, ranks, is_ground, pairs, geometry, rule, rows, config):
+    """``_pair_interfaces``'s rows for the candidate pairs ``rows`` (R,) clipped with ``rule``:
+    those left with a polygon of at least 3 corners. ``planes``: the raw face planes of all
+    boxes, normals (N, 6, 3) and offsets (N, 6)."""
+    if len(rows) == 0:
+        return []
+    normals, offsets = planes
+    g, r, pair = geometry.rows(rows), rule.rows(rows), pairs[rows]
+    grow, shift = r.grow(g), r.owner_shift(g)
+    sections = _sections(frames, pair, g, grow, np.where(pair[:, 0] == g.owner, shift, -shift), config)
     if not sections:
         return []
     kept = np.array([m for m, _ in sections])
-    flat = [p for _, p in sections]
-    planes = _defining_planes(flat, kept, normals, offsets, ranks, pairs, owner, axis, (u, e1, e2, height),
-                              is_ground, config)
-    touching = [(m, p) for m, p in zip(kept, planes) if p is not None]
+    corner_planes = _defining_planes([p for _, p in sections], kept, normals, offsets, ranks, pair, g, grow, shift,
+                                     is_ground, config)
+    touching = [(m, p) for m, p in zip(kept, corner_planes) if p is not None]
     if not touching:
         return []
-    kept, planes = zip(*touching)
-    rows = np.array(kept)
-    counts = [len(p) for p in planes]
-    positions = vertices_from_planes(normals, offsets, np.repeat(u[rows], counts, axis=0),
-                                     np.repeat(height[rows], counts), np.concatenate(planes))
-    other = np.where(owner == pairs[:, 0], pairs[:, 1], pairs[:, 0])
-    return [(m, owner[m], other[m], axis[m], sign[m], p, x)
-            for m, p, x in zip(kept, planes, np.split(positions, np.cumsum(counts)[:-1]))]
+    kept, corner_planes = zip(*touching)
+    kept = np.array(kept)
+    counts = [len(p) for p in corner_planes]
+    flat = np.concatenate(corner_planes)  # (V, 2, 2)
+
+    def per_vertex(x):
+        return np.repeat(x[kept], counts, axis=0)
+
+    plane_n, plane_d = _moved_planes(normals, offsets, flat[..., 0], flat[..., 1], per_vertex(g.owner),
+                                     per_vertex(shift), per_vertex(grow), per_vertex(g.u))
+    positions = vertices_from_planes(per_vertex(g.u), per_vertex(g.height), plane_n, plane_d)
+    return [(int(rows[m]), g.owner[m], g.other[m], g.axis[m], g.sign[m],
+             (float(r.grow_per_size[m]), float(r.grow_fixed[m]), bool(r.closes_gap[m])), p, x)
+            for m, p, x in zip(kept, corner_planes, np.split(positions, np.cumsum(counts)[:-1]))]
+
+
+def _moved_planes(normals, offsets, box, face, owner, owner_shift, grow, u):
+    """Face planes ``(box, face)`` (n, k) each of pairs' boxes moved and grown by their rule:
+    normals (n, k, 3) and offsets (n, k). owner, owner_shift, grow (n,), u (n, 3) per pair: the
+    owner moves by ``owner_shift · u``, the other box by minus that. Host twin of the JAX's."""
+    n = normals[box, face]
+    shift = np.where(box == owner[:, None], owner_shift[:, None], -owner_shift[:, None])
+    return n, offsets[box, face] + grow[:, None] + shift * np.einsum("nki,ni->nk", n, u)
 
 
 def _subset(frames: BoxFrames, box: np.ndarray) -> BoxFrames:
@@ -273,12 +382,12 @@ def _normal_axes(frames: BoxFrames, ranks: np.ndarray, pairs: np.ndarray, is_gro
 _BOX_EDGES = np.array([(i, i | bit) for i in range(8) for bit in (1, 2, 4) if not i & bit])
 
 
-def _box_sections_2d(frames: BoxFrames, box: np.ndarray, u, height, e1, e2, grow: float):
-    """Where the plane ``u·x = height`` cuts each box ``box`` (M,) grown by ``grow / 2`` a side:
+def _box_sections_2d(frames: BoxFrames, box: np.ndarray, u, height, e1, e2, grow: np.ndarray):
+    """Where the plane ``u·x = height`` cuts each box ``box`` (M,) grown by ``grow`` (M,) a side:
     the cut points of its edges in the plane's (e1, e2) coordinates, (M, 20, 2), and which of
     them are real, (M, 20) bool (12 edge crossings, then 8 corners lying on the plane)."""
     chosen = _subset(frames, box)
-    grown = chosen._replace(half_sizes=chosen.half_sizes + grow / 2)
+    grown = chosen._replace(half_sizes=chosen.half_sizes + grow[:, None])
     points = corners(grown)  # (M, 8, 3)
     side = np.einsum("mki,mi->mk", points, u) - height[:, None]  # (M, 8)
     si, sj = side[:, _BOX_EDGES[:, 0]], side[:, _BOX_EDGES[:, 1]]
@@ -293,12 +402,15 @@ def _box_sections_2d(frames: BoxFrames, box: np.ndarray, u, height, e1, e2, grow
     return np.where(real[..., None], flat, first[:, None, :]), real.sum(axis=1)
 
 
-def _sections(frames, pairs, u, height, e1, e2, config: ContactConfig):
-    """Per pair, the cross-section polygon (k, 2) of the two grown boxes' intersection by the
-    plane ``u·x = height``, in the plane's (e1, e2) coordinates, or None when it is empty or
-    below ``config.min_area``."""
-    cut_a, count_a = _box_sections_2d(frames, pairs[:, 0], u, height, e1, e2, config.contact_tol)
-    cut_b, count_b = _box_sections_2d(frames, pairs[:, 1], u, height, e1, e2, config.contact_tol)
+def _sections(frames, pairs, geometry: _PairGeometry, grow: np.ndarray, shift_a: np.ndarray, config: ContactConfig):
+    """``(pair row, polygon (k, 2))`` for the pairs (M, 2) whose boxes, the first moved by
+    ``shift_a`` (M,) along u and the second back as far, both grown by ``grow`` (M,) a side, meet
+    in the section plane in a polygon of area above ``config.min_area``: the cross-section of
+    their intersection, in the plane's (e1, e2) coordinates. A box moved along u cuts the plane
+    where the unmoved box cuts the plane moved back, at the same (e1, e2)."""
+    g = geometry
+    cut_a, count_a = _box_sections_2d(frames, pairs[:, 0], g.u, g.height - shift_a, g.e1, g.e2, grow)
+    cut_b, count_b = _box_sections_2d(frames, pairs[:, 1], g.u, g.height + shift_a, g.e1, g.e2, grow)
     hull = manifold3d.CrossSection.hull_points
     out = []
     for m in np.flatnonzero((count_a >= 3) & (count_b >= 3)):
@@ -314,28 +426,31 @@ def _polygon_area(points_2d: np.ndarray) -> float:
     return 0.5 * abs(float(x[:-1] @ y[1:] - y[:-1] @ x[1:] + x[-1] * y[0] - y[-1] * x[0]))
 
 
-def _defining_planes(polygons, kept, normals, offsets, ranks, pairs, owner, axis, plane, is_ground, config):
-    """For each kept pair's polygon (k, 2) in its section plane ``plane`` = (u, e1, e2, height),
-    two (box, face) planes per corner, (k, 2, 2) int, ordered around the polygon (None for a
-    pair left with fewer than 3 corners). Corners on fewer than two candidate faces (collinear
-    points of the slice) are dropped. Of the planes a corner lies on, the pair that fixes it best
-    with the section plane (largest |det [u; n_i; n_j]|; the first in (rank of box, face) order
-    within 1e-12) is kept. Vectorised over pairs and corners."""
+def _defining_planes(polygons, kept, normals, offsets, ranks, pairs, geometry, grow, owner_shift, is_ground, config):
+    """For each kept pair's polygon (k, 2) in its section plane (``geometry``: per pair (M,),
+    ``kept`` indexes it), two (box, face) planes per corner, (k, 2, 2) int, ordered around the
+    polygon (None for a pair left with fewer than 3 corners): planes of the boxes moved by
+    ``owner_shift`` and grown by ``grow`` (M,) as in ``_moved_planes``. Corners on fewer than two
+    candidate faces (collinear points of the slice) are dropped. Of the planes a corner lies on,
+    the pair that fixes it best with the section plane (largest |det [u; n_i; n_j]|; the first in
+    (rank of box, face) order within 1e-12) is kept. Vectorised over pairs and corners."""
     n_kept, n_corners = len(kept), max(len(p) for p in polygons)
     flat = np.zeros((n_kept, n_corners, 2))
     corner_real = np.zeros((n_kept, n_corners), bool)
     for row, p in enumerate(polygons):
         flat[row, :len(p)] = p
         corner_real[row, :len(p)] = True
-    u, e1, e2, height = (x[kept] for x in plane)
+    u, e1, e2, height, owner, axis = (x[kept] for x in
+                                      (geometry.u, geometry.e1, geometry.e2, geometry.height, geometry.owner,
+                                       geometry.axis))
     corner = flat[..., 0:1] * e1[:, None] + flat[..., 1:2] * e2[:, None] + (height[:, None] * u)[:, None]
     a, b = pairs[kept, 0], pairs[kept, 1]
     a_first = ranks[a] < ranks[b]
     first, second = np.where(a_first, a, b), np.where(a_first, b, a)
     box = np.concatenate([np.repeat(first[:, None], 6, 1), np.repeat(second[:, None], 6, 1)], axis=1)  # (n, 12)
     face = np.tile(np.r_[0:6, 0:6], (n_kept, 1))
-    candidate = ~is_ground[box] & ~((box == owner[kept, None]) & (face // 2 == axis[kept, None]))
-    plane_n, plane_d = normals[box, face], offsets[box, face]  # (n, 12, 3), (n, 12)
+    candidate = ~is_ground[box] & ~((box == owner[:, None]) & (face // 2 == axis[:, None]))
+    plane_n, plane_d = _moved_planes(normals, offsets, box, face, owner, owner_shift[kept], grow[kept], u)
     distance = np.abs(np.einsum("nki,nci->nkc", corner, plane_n) - plane_d[:, None, :])
     on_plane = (distance < config.plane_tol * (1 + np.abs(plane_d[:, None, :]))) & candidate[:, None, :]
     conditioning = np.abs(np.einsum("ncdi,ni->ncd", np.cross(plane_n[:, :, None, :], plane_n[:, None, :, :]), u))
@@ -356,13 +471,12 @@ def _defining_planes(polygons, kept, normals, offsets, ranks, pairs, owner, axis
     return [p if len(p) >= 3 else None for p in np.split(planes, np.cumsum(counts)[:-1])]
 
 
-def vertices_from_planes(normals: np.ndarray, offsets: np.ndarray, section_normal: np.ndarray,
-                         section_height: np.ndarray, vert_planes: np.ndarray) -> np.ndarray:
-    """Solve the three planes of each vertex: (V, 3). Host twin of the JAX recomputation."""
-    m = np.stack([section_normal, normals[vert_planes[:, 0, 0], vert_planes[:, 0, 1]],
-                  normals[vert_planes[:, 1, 0], vert_planes[:, 1, 1]]], axis=1)
-    d = np.stack([section_height, offsets[vert_planes[:, 0, 0], vert_planes[:, 0, 1]],
-                  offsets[vert_planes[:, 1, 0], vert_planes[:, 1, 1]]], axis=1)
+def vertices_from_planes(section_normal: np.ndarray, section_height: np.ndarray, plane_normals: np.ndarray,
+                         plane_offsets: np.ndarray) -> np.ndarray:
+    """Solve the three planes of each vertex: the section plane (normal (V, 3), height (V,)) and
+    two face planes (normals (V, 2, 3), offsets (V, 2)) → (V, 3). Host twin of the JAX's."""
+    m = np.concatenate([section_normal[:, None, :], plane_normals], axis=1)
+    d = np.concatenate([section_height[:, None], plane_offsets], axis=1)
     return np.linalg.solve(m, d[..., None])[..., 0]
 
 
@@ -370,14 +484,15 @@ def _assemble(found, n_parts: int) -> Interfaces:
     grounded = _grounded([(f[0], f[1]) for f in found], n_parts)
     if not found:
         empty_i, empty_f = np.zeros(0, np.int64), np.zeros(0)
-        return Interfaces(empty_i, empty_i, empty_i, empty_i, empty_i, empty_f, empty_i,
-                          np.zeros((0, 2, 2), np.int64), np.zeros((0, 3)), grounded)
+        return Interfaces(empty_i, empty_i, empty_i, empty_i, empty_i, empty_f, empty_f, empty_f,
+                          np.zeros(0, bool), empty_i, np.zeros((0, 2, 2), np.int64), np.zeros((0, 3)), grounded)
     cols = list(zip(*found))
-    planes = cols[6]
+    planes = cols[9]
     vert_iface = np.concatenate([np.full(len(p), i) for i, p in enumerate(planes)])
     return Interfaces(np.array(cols[0]), np.array(cols[1]), np.array(cols[2]), np.array(cols[3]),
-                      np.array(cols[4]), np.array(cols[5], float), vert_iface,
-                      np.concatenate(planes), np.concatenate(cols[7]), grounded)
+                      np.array(cols[4]), np.array(cols[5], float), np.array(cols[6], float),
+                      np.array(cols[7], float), np.array(cols[8], bool), vert_iface,
+                      np.concatenate(planes), np.concatenate(cols[10]), grounded)
 
 
 def _grounded(contacts: list[tuple[int, int]], n_parts: int) -> np.ndarray:

@@ -22,7 +22,8 @@ class ContactStructure(NamedTuple):
 
     Part index P is the ground. part_mask, grounded: (P,) bool. Per vertex: mask (V,) bool;
     part_a, part_b, owner, other, axis: (V,) int32; sign: (V,) float (normal = sign · owner's axis,
-    pointing from part_a into part_b); planes: (V, 2, 2) int32 (box, face) pairs.
+    pointing from part_a into part_b); planes: (V, 2, 2) int32 (box, face) pairs; its interface's
+    clipping rule (``Interfaces``): grow_per_size, grow_fixed (V,) float, closes_gap (V,) bool.
     """
 
     part_mask: jnp.ndarray
@@ -35,6 +36,9 @@ class ContactStructure(NamedTuple):
     axis: jnp.ndarray
     sign: jnp.ndarray
     planes: jnp.ndarray
+    grow_per_size: jnp.ndarray
+    grow_fixed: jnp.ndarray
+    closes_gap: jnp.ndarray
 
 
 def pad_structure(interfaces: Interfaces, n_parts: int, n_verts: int) -> ContactStructure:
@@ -66,6 +70,9 @@ def pad_structure(interfaces: Interfaces, n_parts: int, n_verts: int) -> Contact
         axis=per_vertex(interfaces.axis[it].astype(np.int32)),
         sign=per_vertex(interfaces.sign[it].astype(np.float64), 1.0),
         planes=per_vertex(planes.astype(np.int32)),
+        grow_per_size=per_vertex(interfaces.grow_per_size[it].astype(np.float64)),
+        grow_fixed=per_vertex(interfaces.grow_fixed[it].astype(np.float64)),
+        closes_gap=per_vertex(interfaces.closes_gap[it].astype(bool), False),
     )
 
 
@@ -104,9 +111,10 @@ def lowest_point(centers, half_sizes, axes, part_mask) -> jnp.ndarray:
 
 
 def with_ground(boxes: jnp.ndarray, part_mask: jnp.ndarray, config: ContactConfig):
-    """Frames of the parts with the ground box appended at index P (twin of the host's)."""
+    """Frames of the parts with the ground box appended at index P, its top at their lowest
+    point (twin of the host's)."""
     centers, half, axes = frames(boxes)
-    top = lowest_point(centers, half, axes, part_mask) + config.ground_tol - config.contact_tol
+    top = lowest_point(centers, half, axes, part_mask)
     g = config.ground_extent
     n_real = jnp.maximum(jnp.sum(part_mask), 1)
     mean = jnp.sum(jnp.where(part_mask[:, None], centers, 0.0), axis=0) / n_real
@@ -116,13 +124,18 @@ def with_ground(boxes: jnp.ndarray, part_mask: jnp.ndarray, config: ContactConfi
             jnp.concatenate([axes, jnp.eye(3, dtype=axes.dtype)[None]]))
 
 
-def _face_plane(centers, half, axes, box, face, inflate):
+def _face_plane(centers, half, axes, box, face):
     """Outward normal (..., 3) and offset (...) of face ``face = 2k + s`` of ``box``."""
     k, s = face // 2, face % 2
     side = 2.0 * s - 1.0
     normal = side[..., None] * jnp.take_along_axis(axes[box], k[..., None, None], axis=2)[..., 0]
     offset = jnp.sum(normal * centers[box], axis=-1) + jnp.take_along_axis(half[box], k[..., None], axis=-1)[..., 0]
-    return normal, offset + inflate
+    return normal, offset
+
+
+def _diagonal(half):
+    """Box diagonals (...) from half sizes (..., 3), with a finite gradient at size 0."""
+    return 2 * jnp.sqrt(jnp.maximum(jnp.sum(half**2, axis=-1), 1e-300))
 
 
 def _interval(centers, half, axes, box, direction):
@@ -141,9 +154,20 @@ def force_system(boxes: jnp.ndarray, structure: ContactStructure,
     lo_o, hi_o = _interval(centers, half, axes, s.owner, u)
     lo_x, hi_x = _interval(centers, half, axes, s.other, u)
     height = (jnp.maximum(lo_o, lo_x) + jnp.minimum(hi_o, hi_x)) / 2
+    # the host's clipping rule: the boxes closed onto each other along u, then grown
+    up, down = lo_x - hi_o, lo_o - hi_x
+    closing = jnp.where(s.closes_gap, jnp.maximum(jnp.maximum(up, down), 0.0) / 2, 0.0)
+    owner_shift = jnp.where(up >= down, closing, -closing)
+    size = jnp.minimum(_diagonal(half[s.owner]), _diagonal(half[s.other]))
+    grow = s.grow_per_size * size + s.grow_fixed
 
-    n1, d1 = _face_plane(centers, half, axes, s.planes[:, 0, 0], s.planes[:, 0, 1], config.contact_tol / 2)
-    n2, d2 = _face_plane(centers, half, axes, s.planes[:, 1, 0], s.planes[:, 1, 1], config.contact_tol / 2)
+    def moved_plane(box, face):
+        normal, offset = _face_plane(centers, half, axes, box, face)
+        shift = jnp.where(box == s.owner, owner_shift, -owner_shift)
+        return normal, offset + grow + shift * jnp.sum(normal * u, axis=-1)
+
+    n1, d1 = moved_plane(s.planes[:, 0, 0], s.planes[:, 0, 1])
+    n2, d2 = moved_plane(s.planes[:, 1, 0], s.planes[:, 1, 1])
     matrix = jnp.stack([u, n1, n2], axis=1)
     # Padding vertices get the identity so the batched solve stays finite (no NaN through 0 * x).
     matrix = jnp.where(s.mask[:, None, None], matrix, jnp.eye(3, dtype=matrix.dtype))

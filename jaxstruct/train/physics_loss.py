@@ -169,7 +169,8 @@ def _structure_shapes(r: int, p: int, v: int):
     return (ContactStructure(part_mask=spec((r, p), np.bool_), grounded=spec((r, p), np.bool_),
                              mask=spec((r, v), np.bool_), part_a=index, part_b=index, owner=index,
                              other=index, axis=index, sign=spec((r, v), np.float64),
-                             planes=spec((r, v, 2, 2), np.int32)),
+                             planes=spec((r, v, 2, 2), np.int32), grow_per_size=spec((r, v), np.float64),
+                             grow_fixed=spec((r, v), np.float64), closes_gap=spec((r, v), np.bool_)),
             spec((r,), np.bool_))
 
 
