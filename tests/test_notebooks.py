@@ -10,7 +10,7 @@ NOTEBOOKS = sorted(f for f in os.listdir(os.path.join(REPO, "notebooks")) if f.e
 
 
 def test_the_notebooks_are_the_documented_ones_and_stored_without_outputs():
-    assert NOTEBOOKS == ["01_physics_walkthrough.ipynb", "02_train_and_sample.ipynb"]
+    assert NOTEBOOKS == ["01_physics_walkthrough.ipynb", "02_train_and_sample.ipynb", "04_gradient_sanity.ipynb"]
     with open(os.path.join(REPO, "README.md"), encoding="utf-8") as f:
         readme = f.read()
     for name in NOTEBOOKS:
