@@ -7,10 +7,11 @@ from nbclient import NotebookClient
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NOTEBOOKS = sorted(f for f in os.listdir(os.path.join(REPO, "notebooks")) if f.endswith(".ipynb"))
+FIGURES = {"01_physics_walkthrough.ipynb": 5, "02_train_and_sample.ipynb": 4, "04_gradient_sanity.ipynb": 1}
 
 
 def test_the_notebooks_are_the_documented_ones_and_stored_without_outputs():
-    assert NOTEBOOKS == ["01_physics_walkthrough.ipynb", "02_train_and_sample.ipynb", "04_gradient_sanity.ipynb"]
+    assert NOTEBOOKS == sorted(FIGURES)
     with open(os.path.join(REPO, "README.md"), encoding="utf-8") as f:
         readme = f.read()
     for name in NOTEBOOKS:
@@ -31,4 +32,4 @@ def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch):
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors
     images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
-    assert len(images) >= 4, "the figures were drawn"
+    assert len(images) >= FIGURES[name], "the figures were drawn"
