@@ -121,14 +121,15 @@ def box_corners(center, half_sizes, axes) -> np.ndarray:
 
 
 def boolean_section_of_interface(boxes, interfaces, k, config=ContactConfig()):
-    """Interface ``k``'s polygon found apart from the package's clipping: the two boxes grown by
-    contact_tol / 2 a side (the ground as a slab whose top is ground_tol - contact_tol above the
-    lowest corner), intersected in 3D by manifold3d and sliced across the interface normal at the
-    middle of the boxes' overlap along it. Returns the corners in the plane's coordinates (k, 2),
-    the plane's basis (3, 3) (normal last) and its height."""
+    """Interface ``k``'s polygon found apart from the package's clipping: the two boxes (the
+    ground as a slab whose top is the lowest corner) moved together along the normal by their gap
+    there where the interface's rule closes gaps, grown a side by its rule (``grow_per_size``
+    times the smaller diagonal plus ``grow_fixed``), intersected in 3D by manifold3d and
+    sliced across the interface normal at the middle of the boxes' overlap along it. Returns the
+    corners in the plane's coordinates (k, 2), the plane's basis (3, 3) (normal last) and its height."""
     frames = box_frames(boxes)
     parts = list(zip(frames.centers, frames.half_sizes, frames.axes))
-    ground_top = min(box_corners(*part)[:, 1].min() for part in parts) + config.ground_tol - config.contact_tol
+    ground_top = min(box_corners(*part)[:, 1].min() for part in parts)
     parts.append((np.array([0.0, ground_top - 5.0, 0.0]), np.full(3, 5.0), np.eye(3)))  # covers the shape
     owner, axis = int(interfaces.owner[k]), int(interfaces.axis[k])
     basis = parts[owner][2][:, [(axis + 1) % 3, (axis + 2) % 3, axis]]
@@ -136,7 +137,11 @@ def boolean_section_of_interface(boxes, interfaces, k, config=ContactConfig()):
     (lo_a, hi_a), (lo_b, hi_b) = ((along.min(), along.max()) for along in
                                   (box_corners(*parts[i]) @ basis[:, 2] for i in pair))
     height = (max(lo_a, lo_b) + min(hi_a, hi_b)) / 2
-    solid_a, solid_b = (box_solid(*parts[i], config.contact_tol) for i in pair)
+    gap = max(lo_b - hi_a, lo_a - hi_b, 0.0) if interfaces.closes_gap[k] else 0.0
+    a_to_b = interfaces.sign[k] * basis[:, 2]
+    grow = interfaces.grow_per_size[k] * min(2 * np.linalg.norm(parts[i][1]) for i in pair) + interfaces.grow_fixed[k]
+    solid_a, solid_b = (box_solid(parts[i][0] + step * gap / 2 * a_to_b, *parts[i][1:], 2 * grow)
+                        for i, step in zip(pair, (1.0, -1.0)))
     return section_polygon(solid_a ^ solid_b, basis, height), basis, height
 
 
