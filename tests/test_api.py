@@ -61,7 +61,9 @@ def test_physics_takes_shapes_paths_and_boxes_and_matches_the_batched_scorer():
     np.testing.assert_array_equal(scores[3].normal_forces, scores[3].compression - scores[3].tension)
     assert scores[0].grad is None
     (single,) = js.physics(overhang(0.7))  # one (P, 12) array is one shape
-    assert single.moi == scores[3].moi
+    # alone or in a batch of four, the solve takes different steps to the same root, and the
+    # polish's last round lands within rounding of it (measured: 6e-16 relative)
+    assert single.moi == pytest.approx(scores[3].moi, rel=1e-12)
     with pytest.raises(ValueError, match=r"\(P, 12\)"):
         js.physics(np.zeros((3, 11)))
 

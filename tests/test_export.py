@@ -16,10 +16,10 @@ from shapes import block_on_ground, floating_block, overhang
 
 CHAIR = "tests/data/partnet_chair_example.json"
 
-# The relaxed MOI against the exact optimum of the exported QP: 1e-4 relative for now (the
-# relaxation's error was 1.2e-5 and 3.5e-5 on the two infeasible shapes below, up to 3e-4 on
-# steeper overhangs); to be tightened to 1e-6 once the MOI is polished to the exact optimum.
-MOI_RTOL = 1e-4
+# The reported (polished) MOI against the exact optimum of the exported QP, relative: the
+# README's 1e-6 (the relaxed optimum alone was 1.2e-5 and 3.5e-5 low on the two infeasible
+# shapes below, so this fails without the polish)
+MOI_RTOL = 1e-6
 # MOI of a feasible shape, relative to the squared total weight: README's "below 1e-12"
 MOI_ATOL_PER_WEIGHT2 = 1e-12
 # how tightly the independent solve below must bracket the optimum (relative gap)

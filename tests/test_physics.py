@@ -296,20 +296,28 @@ def test_danskin_value_gradient_agrees_with_implicit_differentiation(chair_boxes
     np.testing.assert_allclose(g_implicit, g_danskin, rtol=1e-5, atol=1e-8 * float(jnp.abs(g_implicit).max()))
 
 
-def test_relaxed_moi_is_within_one_percent_of_the_exact_qp(chair_boxes):
+def test_moi_is_within_1e6_of_the_exact_qp(chair_boxes):
+    """The reported MOI (relaxed solve, then the exact polish) against scipy's exact QP on the
+    same force systems; the relaxed optimum alone (exact=False) is below it, by more than
+    1e-6 on most of these infeasible shapes (measured: 1e-5 to 7e-5)."""
     from jaxstruct.physics.pipeline import host_force_system
     from jaxstruct.physics.reference import exact_moi
 
-    cases = [overhang(0.6), overhang(0.8), plank_against_wall(np.radians(80)), short_leg(chair_boxes),
-             slab_on_legs()]
-    for boxes, score in zip(cases, score_shapes(cases)):
+    cases = [overhang(0.55), overhang(0.6), overhang(0.8), plank_against_wall(np.radians(80)),
+             short_leg(chair_boxes), short_leg(chair_boxes, 0.08), slab_on_legs(), block_on_ground(),
+             chair_boxes, plank_against_wall(np.radians(30))]
+    relaxed_config = PhysicsConfig(exact=False)
+    relaxed_gaps = []
+    for boxes, score, relaxed in zip(cases, score_shapes(cases), score_shapes(cases, relaxed_config)):
         exact = exact_moi(host_force_system(boxes, score.interfaces), alpha=CONFIG.relax.alpha)
-        assert exact.success
+        assert exact.success and status_message(score.status) == "successful"
         if exact.moi == 0:
-            assert score.moi < 1e-12
+            assert score.moi < 1e-20
         else:
-            assert score.moi == pytest.approx(exact.moi, rel=1e-2)
-            assert score.moi <= exact.moi * (1 + 1e-9)  # the relaxation can only need less tension
+            assert score.moi == pytest.approx(exact.moi, rel=1e-6)
+            assert relaxed.moi <= exact.moi * (1 + 1e-9)  # the relaxation can only need less tension
+            relaxed_gaps.append(1 - relaxed.moi / exact.moi)
+    assert len(relaxed_gaps) == 6 and sum(gap > 1e-6 for gap in relaxed_gaps) >= 4
 
 
 @pytest.mark.parametrize("name", ["sampled_chair_slow_solve", "sampled_box_slow_solve"])
@@ -325,7 +333,7 @@ def test_infeasible_samples_converge_to_the_exact_qp(name):
     assert status_message(score.status) == "successful" and score.num_steps < CONFIG.relax.max_steps
     exact = exact_moi(host_force_system(boxes, score.interfaces), alpha=CONFIG.relax.alpha)
     assert exact.success and exact.moi > 1e-3
-    assert score.moi == pytest.approx(exact.moi, rel=1e-2)
+    assert score.moi == pytest.approx(exact.moi, rel=1e-6)
 
 
 def test_hessian_adjoint_matches_optimistix_implicit_adjoint(chair_boxes):
@@ -368,3 +376,56 @@ def test_batched_solve_gives_every_shape_its_own_solution_and_gradient(chair_box
     g_out = jax.grad(moi_sum(batched))(boxes)
     # both stop within the solver's tolerance, by different paths: gradients agree to 1e-6 of their scale
     np.testing.assert_allclose(g_out, g_ref, rtol=1e-6, atol=1e-6 * float(jnp.abs(g_ref).max()))
+
+
+# --- status -------------------------------------------------------------------------------------
+
+def test_status_names_round_trip_through_optimistix_results():
+    import optimistix as optx
+
+    from jaxstruct.physics.solver import STATUS_NAMES, status_index
+
+    for index, name in enumerate(STATUS_NAMES):
+        assert int(status_index(getattr(optx.RESULTS, name))) == index
+        assert status_message(index) == name
+    assert status_message(status_index(optx.RESULTS.singular)) == "failed"  # a linear-solve result we never make
+    batched = jax.vmap(lambda bad: optx.RESULTS.where(bad, optx.RESULTS.nonfinite, optx.RESULTS.successful))(
+        jnp.array([True, False]))  # as a vmapped solve returns them
+    assert [status_message(i) for i in status_index(batched)] == ["nonfinite", "successful"]
+
+
+def test_a_non_finite_iterate_stops_the_solve_with_its_own_status(chair_boxes):
+    """Friction 1e200: every input is finite, but the Hessian's entries (alpha^2 / eps) overflow,
+    so the very first Newton iterate is NaN. The solve stops there, after one step, with
+    'nonfinite'; running out of steps on a sound problem is 'nonlinear_max_steps_reached'."""
+    b, s = padded(short_leg(chair_boxes))
+    system = force_system(b, s, CONFIG.contact)
+    overflowing = Relaxation(alpha=1e200)
+    problem, _, _ = dual_problem(system, overflowing)
+    assert bool(jnp.all(jnp.isfinite(problem.generators)))
+    solution = solve_dual(problem, overflowing)
+    assert status_message(solution.status) == "nonfinite" and int(solution.num_steps) == 1
+    assert not bool(jnp.all(jnp.isfinite(solution.multipliers)))
+    short = Relaxation(max_steps=2)
+    sound, _, _ = dual_problem(system, short)
+    stopped = solve_dual(sound, short)
+    assert status_message(stopped.status) == "nonlinear_max_steps_reached" and int(stopped.num_steps) == 2
+    assert bool(jnp.all(jnp.isfinite(stopped.multipliers)))
+
+
+def test_moi_command_prints_the_nonfinite_status(tmp_path, capsys):
+    """``jaxstruct moi`` rejects NaN boxes on input, so the degenerate system comes from the
+    friction coefficient: a finite --alpha 1e200 overflows the solve (see above)."""
+    import json
+
+    from jaxstruct.cli import main
+
+    path = tmp_path / "chair.json"
+    path.write_text(open(CHAIR).read())
+    assert main(["moi", str(path), "--json", "--alpha", "1e200"]) == 0
+    (record,) = json.loads(capsys.readouterr().out)
+    assert record["status"] == "nonfinite" and record["n_parts"] == 6
+    assert main(["moi", str(path), "--alpha", "1e200"]) == 0
+    assert "status=nonfinite" in capsys.readouterr().out
+    assert main(["moi", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)[0]["status"] == "successful"

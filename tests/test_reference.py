@@ -305,3 +305,68 @@ def test_equilibrium_residual_of_hand_built_forces(per_vertex, expected):
     forces = np.zeros((4, 4))
     forces[:, :2] = per_vertex
     assert equilibrium_residual(block_on_ground(1.5), forces) == pytest.approx(expected, abs=1e-14)
+
+
+# --------------------------------------------------------------------------- the JAX solver on these systems
+
+
+def jax_moi(system: ForceSystem, exact: bool = True):
+    """``physics.moi.system_moi``: the relaxed solve, then (``exact``) the exact polish."""
+    from jaxstruct.physics.moi import system_moi
+
+    return system_moi(system, exact=exact)
+
+
+ANALYTIC_SYSTEMS = {
+    **{f"overhang_{x}": (lambda x=x: block_on_ground(x), overhang_moi(x)) for x in (0.5, 1.2, 1.5, 2.0, 3.0)},
+    **{f"wall_{d}": (lambda d=d: block_on_wall(d), wall_moi(d)) for d in (0.0, 2.4, 4.0)},
+    "wedged": (lambda: block_on_wall(1.0, walls=2), 0.0),
+    "chair_on_seat": (lambda: chair_system("on_seat"), 0.0),
+    "chair_rear_face": (lambda: chair_system("rear_face"), REAR_FACE_MOI),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ANALYTIC_SYSTEMS))
+def test_jax_moi_is_the_analytic_optimum_within_1e6(name):
+    """The relaxed solve alone is 1e-6 to 1e-5 (relative) below these optima (measured: 2.6e-6 on
+    overhang_1.2, 1.05e-5 on overhang_3.0 and wall_4.0); polished, the JAX MOI is the exact one
+    (measured: below 1e-15 relative, and below 1e-40 where it is 0)."""
+    build, expected = ANALYTIC_SYSTEMS[name]
+    result = jax_moi(build())
+    assert int(result.status) == 0 and bool(result.exact)
+    if expected == 0:
+        assert float(result.moi) < 1e-30
+    else:
+        assert float(result.moi) == pytest.approx(expected, rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ["overhang_3.0", "wall_4.0"])
+def test_without_the_polish_the_jax_moi_is_the_relaxed_one(name):
+    """exact=False reports the relaxed optimum, whose residual penalty lets the system carry
+    less tension than the exact one: below by more than the 1e-6 the polish guarantees."""
+    build, expected = ANALYTIC_SYSTEMS[name]
+    relaxed = jax_moi(build(), exact=False)
+    assert int(relaxed.status) == 0 and not bool(relaxed.exact)
+    assert expected * (1 - 1e-3) < float(relaxed.moi) < expected * (1 - 2e-6)
+
+
+def test_jax_moi_keeps_the_relaxed_optimum_where_no_exact_equilibrium_exists():
+    """``block_on_ground(1.5)`` (part 0) carrying part 1 (weight 0.2) on two vertices along z at
+    x = 1.5. Centred over that line, the pair is the lever rule's block of weight 1.2 at x = 1.5:
+    MOI 1.2^2 (1.5 - 1)^2 / 2 = 0.18, exactly. Moved off the line by 0.3, nothing can resist part
+    1's torque about the line: the exact QP has no solution (MOI inf), the polish cannot drive the
+    residual down, and the relaxed optimum is reported, not flagged exact."""
+    pad = interface((0.5, 0, 0), (1, 0, 0), (0, 0, 1), (0, 1, 0), 2, 0)
+    line = ([[1.5, 1.0, -0.2], [1.5, 1.0, 0.2]], [[0, 1, 0]] * 2, np.array([0, 0]), np.array([1, 1]))
+
+    def stack(offset):
+        return assemble([pad, line], [[1.5, 0.5, 0.0], [1.5 + offset, 1.5, 0.0]], [1.0, 0.2])
+
+    centred = jax_moi(stack(0.0))
+    assert bool(centred.exact) and float(centred.moi) == pytest.approx(overhang_moi(1.5, weight=1.2), rel=1e-6)
+    assert overhang_moi(1.5, weight=1.2) == pytest.approx(0.18, rel=1e-12)
+    off_line = stack(0.3)
+    assert exact_moi(off_line).moi == np.inf
+    result, relaxed = jax_moi(off_line), jax_moi(off_line, exact=False)
+    assert int(result.status) == 0 and not bool(result.exact)
+    assert float(relaxed.moi) > 0.1 and float(result.moi) == float(relaxed.moi)

@@ -3,6 +3,11 @@
 ``shape_physics(boxes, structure)`` is the single-shape function; ``jaxstruct.physics.pipeline``
 vmaps and jits it over padded, bucketed batches. Units are the shape's own: weight = box volume (density 1), so the
 MOI (sum of squared tension forces) scales as volume squared.
+
+The MOI is the exact optimum min sum s^2 (``solver.polish`` refines the relaxed root) wherever
+exact equilibrium exists, with the gradient of that optimal value by Danskin's theorem,
+lambda* . d(A x* + w) at the exact solution (x*, lambda*); elsewhere, or with
+``PhysicsConfig(exact=False)``, the relaxed optimum's tension, differentiated implicitly.
 """
 
 from __future__ import annotations
@@ -13,14 +18,21 @@ import jax
 import jax.numpy as jnp
 
 from jaxstruct.geometry.interfaces import ContactConfig
-from jaxstruct.physics.solver import (BatchSchedule, Relaxation, dual_objective, dual_problem, primal_from_dual,
-                                      solve_dual, solve_dual_batch)
+from jaxstruct.physics.force_model import ForceSystem
+from jaxstruct.physics.solver import (BatchSchedule, DualProblem, DualSolution, Relaxation, contact_wrenches,
+                                      dual_objective, dual_problem, polish_dual, primal_from_dual, solve_dual,
+                                      solve_dual_batch)
 from jaxstruct.physics.system import ContactStructure, force_system
 
 
 class PhysicsConfig(NamedTuple):
+    """``exact``: polish the relaxed root to the exact optimum (``solver.polish``), 1.1-1.35x the
+    relaxed solve's time on ``bench moi``'s chairs, 1.3-1.7x on jittered (infeasible) ones;
+    False reports the relaxed optimum."""
+
     contact: ContactConfig = ContactConfig()
     relax: Relaxation = Relaxation()
+    exact: bool = True
 
 
 class PhysicsResult(NamedTuple):
@@ -29,7 +41,10 @@ class PhysicsResult(NamedTuple):
     moi: () sum of squared tension forces; hover_penalty: (); residual: () norm of the
     equilibrium residual (force units; torques divided by the length scale); relaxed_value: ()
     the relaxed problem's optimum (tension + regularisation + penalty), whose gradient Danskin's
-    theorem gives; status: () int (0 = successful); num_steps: ();
+    theorem gives; status: () int, the relaxed solve's (0 = successful, ``solver.status_message``
+    names it); num_steps: () Newton steps, the polish's included; exact: () bool, the MOI and
+    forces are the exact optimum's (False where exact equilibrium does not exist, the polish
+    failed or ``PhysicsConfig.exact`` is off: then they are the relaxed ones);
     compression, tension: (V,) normal force components at each vertex; friction: (V, 2).
     """
 
@@ -42,6 +57,7 @@ class PhysicsResult(NamedTuple):
     compression: jnp.ndarray
     tension: jnp.ndarray
     friction: jnp.ndarray
+    exact: jnp.ndarray
 
 
 def hover_penalty(centroids: jnp.ndarray, part_mask: jnp.ndarray, grounded: jnp.ndarray) -> jnp.ndarray:
@@ -78,21 +94,61 @@ def _problem(boxes, structure, config):
     return problem, weight
 
 
-def _result(boxes, structure, problem, weight, solution, config) -> PhysicsResult:
+def _polished(problem: DualProblem, lam: jnp.ndarray, relax: Relaxation, polish: bool):
+    """``(exact, forces (V, 5), danskin, polish steps)``, normalised: the polished forces where
+    exact equilibrium exists (``exact``), else the relaxed root's; ``danskin`` is zero-valued and
+    carries the exact MOI's gradient less that of its forces' tension (held fixed):
+    lambda* . d(A x* + w) (Danskin's theorem on the Lagrangian sum s^2 + lambda . (A x + w))."""
+    relaxed_forces = primal_from_dual(lam, problem)
+    if not polish:
+        return jnp.asarray(False), relaxed_forces, jnp.zeros((), lam.dtype), jnp.asarray(0)
+    polished = polish_dual(jax.lax.stop_gradient(problem), jax.lax.stop_gradient(lam), relax)
+    exact = polished.exact
+    # zeros where unused: a non-finite polish must not reach the gradient through jnp.where
+    lam_star = jnp.where(exact, polished.multipliers, 0.0)
+    forces_star = jnp.where(exact, polished.forces, 0.0)
+    coupling = jnp.sum(lam_star * (contact_wrenches(forces_star, problem) + problem.gravity))
+    forces = jnp.where(exact, forces_star, relaxed_forces)
+    return exact, forces, coupling - jax.lax.stop_gradient(coupling), polished.num_steps
+
+
+def _result(boxes, structure, problem, weight, solution: DualSolution, config) -> PhysicsResult:
     lam = solution.multipliers
-    x = primal_from_dual(lam, problem) * weight  # back to force units
+    exact, x, danskin, polish_steps = _polished(problem, lam, config.relax, config.exact)
+    x = x * weight  # back to force units
     tension = x[:, 4]
     compression = jnp.sum(x[:, :4], axis=1)
     alpha = config.relax.alpha
     friction = alpha * jnp.stack([x[:, 0] + x[:, 1] - x[:, 2] - x[:, 3],
                                   x[:, 0] - x[:, 1] + x[:, 2] - x[:, 3]], axis=1)
-    residual = weight * jnp.sqrt(jnp.sum((lam / problem.penalty) ** 2))
+    # A x + w, normalised: lambda / rho at the relaxed root
+    wrench_residual = jnp.where(exact, contact_wrenches(x / weight, problem) + problem.gravity, lam / problem.penalty)
+    residual = weight * jnp.sqrt(jnp.sum(wrench_residual**2))
     relaxed = -dual_objective(lam, problem) * weight**2
     centroids = boxes[:, 0:3]
-    return PhysicsResult(moi=jnp.sum(tension**2), hover_penalty=hover_penalty(centroids, structure.part_mask, structure.grounded),
+    return PhysicsResult(moi=jnp.sum(tension**2) + weight**2 * danskin,
+                         hover_penalty=hover_penalty(centroids, structure.part_mask, structure.grounded),
                          residual=residual, relaxed_value=relaxed, status=solution.status,
-                         num_steps=solution.num_steps, compression=compression, tension=tension,
-                         friction=friction)
+                         num_steps=solution.num_steps + polish_steps, compression=compression, tension=tension,
+                         friction=friction, exact=exact)
+
+
+class SystemMOI(NamedTuple):
+    """``system_moi``'s answer: moi (), exact () bool, status () int, as in ``PhysicsResult``."""
+
+    moi: jnp.ndarray
+    exact: jnp.ndarray
+    status: jnp.ndarray
+
+
+def system_moi(system: ForceSystem, relax: Relaxation = Relaxation(), exact: bool = True) -> SystemMOI:
+    """The MOI of a force system given directly (numpy or JAX arrays, e.g. a compact one from
+    ``reference.make_force_system``; ground = index P), by the same solve and polish (``exact``)
+    as ``shape_physics``, and as differentiable."""
+    problem, weight, _ = dual_problem(jax.tree.map(jnp.asarray, system), relax)
+    solution = solve_dual(problem, relax)
+    reached, x, danskin, _ = _polished(problem, solution.multipliers, relax, exact)
+    return SystemMOI(moi=jnp.sum((x[:, 4] * weight) ** 2) + weight**2 * danskin, exact=reached, status=solution.status)
 
 
 def physics_loss(boxes: jnp.ndarray, structure: ContactStructure,

@@ -22,6 +22,7 @@ class _NewtonState(eqx.Module):
     grad_norm: jnp.ndarray  # of the exact gradient
     decrement: jnp.ndarray  # of an exact step taken at rounding level (so the solve ends), else inf
     step_length: jnp.ndarray
+    finite: jnp.ndarray  # the newest iterate and its gradient hold no NaN or Inf
 
 
 class SemismoothNewton(optx.AbstractRootFinder):
@@ -34,7 +35,8 @@ class SemismoothNewton(optx.AbstractRootFinder):
     whenever the smoothed gradient is below ``mu``); below ``mu_min`` the steps are exact
     semismooth Newton steps, which end in a step or two once the active set is right.
     Stops when mu = 0 and |grad phi|_inf < atol, or when the Newton decrement is at the rounding
-    level of phi (``stall_decrement * |phi|``). On infeasible shapes (large multipliers) the
+    level of phi (``stall_decrement * |phi|``), or with ``RESULTS.nonfinite`` on the first iterate
+    whose gradient is not finite (NaN or Inf). On infeasible shapes (large multipliers) the
     gradient's rounding floor lies above any fixed ``atol``; the relative decrement test is
     what ends both each smoothing level and the solve there.
     """
@@ -52,7 +54,8 @@ class SemismoothNewton(optx.AbstractRootFinder):
         # options["mu"]: resume a solve at its smoothing level (``solve_dual_batch``'s second pass)
         inf = jnp.array(jnp.inf, y.dtype)
         mu = options.get("mu", self.mu_start) if options else self.mu_start
-        return _NewtonState(mu=jnp.asarray(mu, y.dtype), grad_norm=inf, decrement=inf, step_length=inf)
+        return _NewtonState(mu=jnp.asarray(mu, y.dtype), grad_norm=inf, decrement=inf, step_length=inf,
+                            finite=jnp.asarray(True))
 
     def step(self, fn, y, args, options, state, tags):
         problem: DualProblem = args
@@ -66,16 +69,21 @@ class SemismoothNewton(optx.AbstractRootFinder):
         close = (self.norm(dual_gradient(new_y, problem, mu)) < jnp.maximum(mu, self.atol)) | at_rounding
         next_mu = jnp.where(close, mu / self.mu_factor, mu)
         next_mu = jnp.where(next_mu < self.mu_min, 0.0, next_mu)
-        new_state = _NewtonState(mu=next_mu, grad_norm=self.norm(dual_gradient(new_y, problem)),
+        grad_norm = self.norm(dual_gradient(new_y, problem))
+        new_state = _NewtonState(mu=next_mu, grad_norm=grad_norm,
                                  decrement=jnp.where((mu > 0) | ~at_rounding, jnp.inf, decrement),
-                                 step_length=t)
+                                 step_length=t, finite=jnp.all(jnp.isfinite(new_y)) & jnp.isfinite(grad_norm))
         return new_y, new_state, None
 
     def terminate(self, fn, y, args, options, state, tags):
         converged = state.grad_norm < self.atol
         # Newton decrement at rounding level: no further progress is possible in this precision.
         stalled = jnp.isfinite(state.decrement)
-        return (state.mu == 0) & (converged | stalled), optx.RESULTS.successful
+        # a NaN or Inf in the newest iterate ends the solve at once (optimistix's own check sees
+        # an iterate only a step later, from the step it has already taken)
+        nonfinite = ~state.finite
+        result = optx.RESULTS.where(nonfinite, optx.RESULTS.nonfinite, optx.RESULTS.successful)
+        return nonfinite | ((state.mu == 0) & (converged | stalled)), result
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
         return y, aux, {}

@@ -20,6 +20,9 @@ and piecewise quadratic in the 6 P multipliers lambda; we minimise its negative:
 (q = eps for beta, 2 for s), whose root of grad phi gives x_j = relu(-a_j.lambda) / q_j and the
 residual A x + w = lambda / rho.
 
+``DualProblem.slack_offset`` o_j shifts every slack (relu(-a_j.lambda + o_j)): zero for the
+relaxed problem; the exact polish (``polish``) uses it for its proximal terms.
+
 ``dual_problem`` builds it from a ``ForceSystem``; ``newton`` finds its root, ``adjoint``
 differentiates that root, ``root_find`` ties them together.
 """
@@ -46,6 +49,18 @@ class Relaxation(NamedTuple):
     stall_decrement: float = 1e-15  # or when the Newton decrement is below this times |phi|
     max_steps: int = 100
     bisections: int = 24  # exact line search
+    # the exact polish after the relaxed solve (``polish.polish_dual``; ``PhysicsConfig.exact``):
+    # at most this many proximal rounds, each of at most ``polish_steps`` Newton steps, until a
+    # round reaches its root having changed sum s^2 by at most polish_rtol * sum s^2 + polish_atol
+    polish_rounds: int = 4
+    polish_steps: int = 16
+    polish_rtol: float = 1e-10
+    polish_atol: float = 1e-24
+    polish_stall_decrement: float = 1e-20  # the rounds' stall_decrement
+    # exact equilibrium reached: |A x + w|_inf at most polish_residual_drop times the relaxed
+    # residual, or at most polish_residual_floor (the rounds' rounding floor is ~1e-10 |lambda|)
+    polish_residual_drop: float = 1e-2
+    polish_residual_floor: float = 1e-8
 
 
 class DualProblem(NamedTuple):
@@ -54,7 +69,7 @@ class DualProblem(NamedTuple):
     generators: (V, 5, 3) force directions on part_b; arm_a, arm_b: (V, 3) lever arms / L (zero
     at the ground); part_a, part_b: (V,) int, P = ground; curvature: (V, 5) 1 / q_j, zero for
     inactive vertices; gravity: (P, 6) gravity wrench / W (zero for inactive parts);
-    penalty: () rho.
+    penalty: () rho; slack_offset: (V, 5) o_j added to every slack (zero but in the polish).
     """
 
     generators: jnp.ndarray
@@ -65,6 +80,7 @@ class DualProblem(NamedTuple):
     curvature: jnp.ndarray
     gravity: jnp.ndarray
     penalty: jnp.ndarray
+    slack_offset: jnp.ndarray
 
 
 def pyramid_generators(normals, tangents, alpha: float) -> jnp.ndarray:
@@ -83,11 +99,16 @@ def _side_velocity(lam_ext, part, arm):
     return lam_ext[part, :3] + jnp.cross(lam_ext[part, 3:], arm)
 
 
-def generator_slack(lam: jnp.ndarray, problem: DualProblem) -> jnp.ndarray:
-    """m_j = -a_j . lambda for every generator, (V, 5); the generator is active where m_j > 0."""
+def generator_rates(lam: jnp.ndarray, problem: DualProblem) -> jnp.ndarray:
+    """-a_j . lambda for every generator, (V, 5): the part of the slack linear in lambda."""
     lam_ext = _with_ground_row(lam)
     rel = _side_velocity(lam_ext, problem.part_b, problem.arm_b) - _side_velocity(lam_ext, problem.part_a, problem.arm_a)
     return -jnp.einsum("vjk,vk->vj", problem.generators, rel)
+
+
+def generator_slack(lam: jnp.ndarray, problem: DualProblem) -> jnp.ndarray:
+    """m_j = -a_j . lambda + o_j for every generator, (V, 5); the generator is active where m_j > 0."""
+    return generator_rates(lam, problem) + problem.slack_offset
 
 
 def smoothed_relu(y: jnp.ndarray, mu: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -201,5 +222,6 @@ def dual_problem(system: ForceSystem, relax: Relaxation) -> tuple[DualProblem, j
     problem = DualProblem(generators=pyramid_generators(system.normals, system.tangents, relax.alpha),
                           arm_a=arm(system.part_a), arm_b=arm(system.part_b),
                           part_a=system.part_a, part_b=system.part_b, curvature=curvature,
-                          gravity=gravity, penalty=jnp.asarray(relax.penalty, system.vertices.dtype))
+                          gravity=gravity, penalty=jnp.asarray(relax.penalty, system.vertices.dtype),
+                          slack_offset=jnp.zeros_like(curvature))
     return problem, weight, length

@@ -7,7 +7,7 @@ differentiate the root by the implicit function theorem (``adjoint``).
 from __future__ import annotations
 
 import functools
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +22,7 @@ from jaxstruct.physics.solver.problem import DualProblem, Relaxation, dual_gradi
 class DualSolution(NamedTuple):
     multipliers: jnp.ndarray  # (P, 6)
     num_steps: jnp.ndarray  # ()
-    status: jnp.ndarray  # () int: optimistix RESULTS index, 0 = successful
+    status: jnp.ndarray  # () int: ``status_index`` of the optimistix result, 0 = successful
 
 
 def solve_dual(problem: DualProblem, relax: Relaxation = Relaxation(), adjoint: str = "hessian") -> DualSolution:
@@ -48,6 +48,13 @@ def _root_find_from(problem: DualProblem, relax: Relaxation, adjoint, lam0, mu0,
     sol = optx.root_find(dual_gradient, solver, lam0, args=problem, max_steps=max_steps, throw=False,
                          tags=tags, adjoint=adjoint, options={"mu": mu0})
     return DualSolution(sol.value, sol.stats["num_steps"], status_index(sol.result)), sol.state.mu
+
+
+def newton_root_find(problem: DualProblem, relax: Relaxation, lam0: jnp.ndarray, mu0, max_steps: int) -> DualSolution:
+    """The root find from (lam0 (P, 6), smoothing mu0), at most ``max_steps`` steps, with no
+    implicit adjoint (the exact polish's rounds, whose gradient is not taken)."""
+    mu0 = jnp.asarray(mu0, problem.gravity.dtype)
+    return _root_find_from(problem, relax, optx.RecursiveCheckpointAdjoint(), lam0, mu0, max_steps)[0]
 
 
 def _root_find(problem: DualProblem, relax: Relaxation, adjoint) -> DualSolution:
@@ -145,13 +152,22 @@ def _batch_bwd(relax, schedule, residuals, cotangent):
 solve_dual_batch.defvjp(_batch_fwd, _batch_bwd)
 
 
-def status_index(result: Any) -> jnp.ndarray:
-    return jnp.asarray(result._value)
+# The results our root finds end with (optimistix's names), in the order of our status index:
+# 0 = successful; the Newton solver stops on a non-finite iterate with ``nonfinite``.
+STATUS_NAMES = ("successful", "nonlinear_max_steps_reached", "nonfinite", "nonlinear_divergence")
+
+
+def status_index(result: optx.RESULTS) -> jnp.ndarray:
+    """Our int status of an optimistix result (any batch shape): its position in ``STATUS_NAMES``,
+    ``len(STATUS_NAMES)`` for any other result. Read by comparing with the public members."""
+    index = jnp.full(jnp.shape(result == optx.RESULTS.successful), len(STATUS_NAMES), jnp.int32)
+    for i, name in reversed(list(enumerate(STATUS_NAMES))):
+        index = jnp.where(result == getattr(optx.RESULTS, name), i, index)
+    return index
 
 
 def status_message(index: int) -> str:
-    """The name of a status index: 'successful', 'max_steps_reached', 'nonlinear_divergence', ..."""
-    for name, item in optx.RESULTS._name_to_item.items():
-        if int(item._value) == int(index):
-            return name
-    return f"status {int(index)}"
+    """The name of a status index: 'successful', 'nonlinear_max_steps_reached', 'nonfinite',
+    'nonlinear_divergence' (``STATUS_NAMES``), or 'failed' for any other result."""
+    index = int(index)
+    return STATUS_NAMES[index] if 0 <= index < len(STATUS_NAMES) else "failed"
