@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import jax
@@ -120,6 +121,27 @@ def test_he_init_keeps_different_chairs_apart_at_the_root():
         mu = np.asarray(mu)
         spreads[scheme] = float(np.sqrt(np.mean(np.var(mu, axis=0))))
     assert spreads["he"] > 30 * spreads["torch"], spreads
+
+
+def test_posterior_logvar_init_starts_the_posterior_narrow():
+    """``model.posterior_logvar_init``: the logvar head's bias is the value and its weights a
+    tenth of the scheme's, so every chair starts with log sigma^2 near it; None leaves the head
+    as every other layer (StructureNet's), with sigma near 1."""
+    from test_model import armchair, simple_chair
+
+    trees = [load_shape(EXAMPLE), simple_chair(), armchair()]
+    batch = trees_to_batch(trees, fit_spec(trees))
+    plain = ModelConfig(feature_size=64, hidden_size=64, encoder_init="he")
+    narrow = dataclasses.replace(plain, posterior_logvar_init=-6.0)
+    p_plain, p_narrow = (init_params(jax.random.key(0), c) for c in (plain, narrow))
+    head, plain_head = p_narrow["encoder"]["sampler"]["logvar"], p_plain["encoder"]["sampler"]["logvar"]
+    np.testing.assert_array_equal(head["w"], 0.1 * plain_head["w"])
+    assert float(jnp.min(head["b"])) == float(jnp.max(head["b"])) == -6.0
+    mu_plain, logvar_plain = jax.jit(encode, static_argnums=2)(p_plain, batch, plain)
+    mu_narrow, logvar_narrow = jax.jit(encode, static_argnums=2)(p_narrow, batch, narrow)
+    np.testing.assert_array_equal(mu_plain, mu_narrow)  # only the variance head differs
+    assert abs(float(jnp.mean(logvar_narrow)) + 6.0) < 0.2 and float(jnp.max(jnp.abs(logvar_narrow + 6.0))) < 1.5
+    assert abs(float(jnp.mean(logvar_plain))) < 1.0 and float(jnp.std(logvar_plain)) > 5 * float(jnp.std(logvar_narrow))
 
 
 @pytest.mark.slow

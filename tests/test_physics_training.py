@@ -182,6 +182,11 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
     assert settings.max_parts == pl.part_bucket(max(len(leaf_boxes(t)) for t in trees)) == 8
     assert (settings.max_vertices, settings.decoding, settings.fraction) == (96, "both", 0.125)
     assert (settings.w_moi, settings.w_hp) == (1.0, 1.0)
+    assert settings.physics.exact is False  # training scores the relaxed MOI by default
+    exact = physics_settings(load_config(None, ["physics.enabled=true", "physics.exact=true"]), trees)
+    assert exact.physics.exact is True
+    with pytest.raises(ConfigError, match="physics.exact"):
+        load_config(None, ["physics.exact=3"])
     with pytest.raises(ConfigError, match="physics.decoding"):
         load_config(None, ["physics.decoding=free"])
     with pytest.raises(ConfigError, match="physics.fraction"):

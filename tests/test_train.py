@@ -133,6 +133,7 @@ def test_config_file_errors_name_the_file_and_key(tmp_path, text, expected):
     ("train.batch_size=0", "'train.batch_size' must be at least 1"),
     ("model.encoder_init=xavier", "'model.encoder_init' must be one of he, torch"),
     ("train.kl_warmup_steps=-1", "'train.kl_warmup_steps' must be non-negative"),
+    ("model.posterior_logvar_init=-50", "'model.posterior_logvar_init' must be null or a number in [-20, 5]"),
 ])
 def test_override_errors_name_the_override(override, expected):
     with pytest.raises(ConfigError) as info:

@@ -40,6 +40,12 @@ class ModelConfig:
     # free bits: each latent dimension's KL (nats, batch mean) counts at least this much, so
     # the optimiser gains nothing by pushing a dimension below it (0: StructureNet's plain KL)
     kl_free_nats: float = 0.0
+    # initial log-variance of the posterior: the logvar head's bias starts at this value, its
+    # weights scaled to 1/10 (None: the head is initialised as every other layer, StructureNet's).
+    # A negative value starts training close to an autoencoder: with sigma ~ 1 at init the
+    # sampling noise swamps the small differences between chairs' means, so the decoder learns
+    # to ignore z before the encoder has learnt to separate shapes
+    posterior_logvar_init: float | None = None
     loss_weight_box: float = 20.0
     loss_weight_anchor: float = 10.0
     loss_weight_leaf: float = 1.0

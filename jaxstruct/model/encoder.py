@@ -24,7 +24,7 @@ def init_encoder(key: jax.Array, config: ModelConfig) -> dict:
     iters = config.num_gnn_iterations
     keys = iter(jax.random.split(key, 6 + iters))
     layer = functools.partial(init_dense, scheme=config.encoder_init)
-    return {
+    params = {
         "box": layer(next(keys), 12, f),
         "child": layer(next(keys), f + s, h),
         "message": [layer(next(keys), 2 * h + t, h) for _ in range(iters)],
@@ -32,6 +32,11 @@ def init_encoder(key: jax.Array, config: ModelConfig) -> dict:
         "sampler": {"hidden": layer(next(keys), f, h), "mu": layer(next(keys), h, f),
                     "logvar": layer(next(keys), h, f)},
     }
+    if config.posterior_logvar_init is not None:
+        head = params["sampler"]["logvar"]
+        params["sampler"]["logvar"] = {"w": head["w"] * 0.1,
+                                       "b": jnp.full_like(head["b"], config.posterior_logvar_init)}
+    return params
 
 
 def encode_box(params: dict, box: jax.Array) -> jax.Array:

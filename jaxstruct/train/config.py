@@ -82,6 +82,10 @@ class PhysicsTrainConfig:
     start_step: int = 0                # weight 0 before this optimizer step (the MOI is still logged) ...
     warmup_steps: int = 0              # ... then rising linearly to 1 over this many steps
     host: str = "callback"             # callback (inside the jitted step) | prepass (a forward pass first)
+    # polish each MOI to the exact optimum (as ``jaxstruct moi`` reports it); off: the relaxed
+    # optimum (1e-5 to 3e-2 relative below it) and its implicit gradient, which is all a loss
+    # needs, and saves the polish's 1.1-1.7x of the solve
+    exact: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -384,6 +388,10 @@ def validate_config(config: RunConfig, source: str) -> None:
         (config.model.encoder_init in INIT_SCHEMES, "model.encoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),
         (config.model.decoder_init in INIT_SCHEMES, "model.decoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),
         (config.model.kl_free_nats >= 0, "model.kl_free_nats", "must be non-negative"),
+        (config.model.posterior_logvar_init is None
+         or (isinstance(config.model.posterior_logvar_init, (int, float))
+             and -20 <= config.model.posterior_logvar_init <= 5),
+         "model.posterior_logvar_init", "must be null or a number in [-20, 5]"),
         (train.checkpoint_every >= 1, "train.checkpoint_every", "must be at least 1"),
         (train.keep_checkpoints >= 0, "train.keep_checkpoints", "must be non-negative"),
         (train.log_every >= 1, "train.log_every", "must be at least 1"),

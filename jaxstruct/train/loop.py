@@ -297,7 +297,8 @@ def physics_settings(config: RunConfig, train_trees: list):
     return pl.PhysicsLossSettings(w_moi=p.w_moi, w_hp=p.w_hp, decoding=p.decoding,
                                   prior_samples=p.prior_samples, max_parts=max_parts,
                                   max_vertices=p.max_vertices or 12 * max_parts, fraction=p.fraction,
-                                  start_step=p.start_step, warmup_steps=p.warmup_steps, host=p.host)
+                                  start_step=p.start_step, warmup_steps=p.warmup_steps, host=p.host,
+                                  physics=pl.PhysicsConfig(exact=p.exact))
 
 
 @functools.lru_cache(maxsize=4)

@@ -69,7 +69,7 @@ class PhysicsLossSettings:
     start_step: int = 0              # the physics weight is 0 before this optimizer step ...
     warmup_steps: int = 0            # ... then rises linearly to 1 over this many
     host: str = "callback"
-    physics: PhysicsConfig = PhysicsConfig()
+    physics: PhysicsConfig = PhysicsConfig(exact=False)  # the relaxed MOI (``PhysicsTrainConfig.exact``)
 
 
 def enable_float64() -> None:
