@@ -1,10 +1,10 @@
 # The quick procedural run (goal: a healthy generator in under 20 minutes on 2 CPU cores): 1000
-# procedural chairs of about 14 leaves (22-25 nodes; 57 distinct structures among 100
-# test chairs), StructureNet's sizes (feature 256, batch 32), 40 epochs = 1000 steps (44 min
-# measured while a second run shared the 2 cores; not yet timed alone).
+# procedural chairs of about 14 leaves (22-25 nodes; 55 distinct structures among the 97 test
+# chairs), batch 32 as StructureNet, feature 128 (StructureNet: 256), 76 epochs = 1900 steps.
+# Why these settings and what they measure: README, "The quick chairs".
 data:
   source: synthetic
-  n: 1000                    # 800 train / 100 val / 100 test
+  n: 1000                    # 785 train / 98 val / 97 test (StructureNet's <= 10-children lists)
   seed: 0
   n_parts: 14
   # StructureNet's lists of the chairs with at most 10 children a node (98 % of these)
@@ -14,17 +14,22 @@ data:
   bucket_sizes: [26]         # one compiled step
 
 model:
-  encoder_init: he           # He init and the KL warm-up below: more coverage and distinct
-  decoder_init: he           # samples than StructureNet's settings here (README); StructureNet:
-                             # model.encoder_init=torch model.decoder_init=torch train.kl_warmup_steps=0
-  feature_size: 256
-  hidden_size: 256
+  # Ours, not StructureNet's (README): He init, a narrow initial posterior and the KL warm-up
+  # below. StructureNet's: model.encoder_init=torch model.decoder_init=torch
+  # model.posterior_logvar_init=null train.kl_warmup_steps=0
+  encoder_init: he
+  decoder_init: he
+  posterior_logvar_init: -6.0   # sigma = 0.05 at the start
+  # half StructureNet's 256: the step is 1.7x faster on 2 CPU cores and, measured here, learns
+  # as much per step (val total 30.4 at step 1000 against 30.7 at 256)
+  feature_size: 128
+  hidden_size: 128
   decode_max_nodes: 64
   decode_level_width: 16
 
 train:
-  epochs: 40
-  kl_warmup_steps: 250       # a quarter of the run
+  epochs: 76
+  kl_warmup_steps: 500
   batch_size: 32
   checkpoint_every: 500
   log_every: 10

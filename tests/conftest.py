@@ -6,10 +6,25 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # threaded BLAS thrashes on 2 shared cores
 
-# Commands run by the tests leave the user's persistent compilation cache alone (and the test
-# process's JAX config as it was); tests/test_compile_cache.py turns it on where it tests it.
-os.environ.setdefault("JAXSTRUCT_NO_COMPILE_CACHE", "1")
+# One persistent compilation cache for the whole session, in a temporary directory (never the
+# user's) that the xdist workers and every child process (CLI runs, notebook kernels) inherit:
+# a program compiled by one test is loaded, not compiled again, by the next test, worker or
+# process that builds the same one (most tests jit fresh closures of the same functions).
+# tests/test_compile_cache.py points its own checks at directories of their own.
+if not os.environ.get("JAXSTRUCT_TEST_CACHE_DIR"):
+    import atexit
+    import shutil
+    import tempfile
+
+    os.environ["JAXSTRUCT_TEST_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxstruct-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["JAXSTRUCT_TEST_CACHE_DIR"], True)
+os.environ["JAXSTRUCT_CACHE_DIR"] = os.environ["JAXSTRUCT_TEST_CACHE_DIR"]
+os.environ.pop("JAXSTRUCT_NO_COMPILE_CACHE", None)
 
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+from jaxstruct.compile_cache import enable_compile_cache  # noqa: E402
+
+enable_compile_cache()

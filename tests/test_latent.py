@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from jaxstruct.data.batch import fit_spec, trees_to_batch
-from jaxstruct.eval.posterior import (kl_per_dimension, posterior_statistics, structure_diversity,
-                                      structure_signature)
+from jaxstruct.eval.posterior import (kl_per_dimension, pairwise_posterior_kl, posterior_statistics,
+                                      structure_diversity, structure_signature)
 from jaxstruct.io import load_shape
 from jaxstruct.model.layers import init_dense
 from jaxstruct.model.losses import free_nats_kl, kl_divergence
@@ -64,6 +64,9 @@ def test_structure_signature_ignores_boxes_and_child_order_only():
     assert div["distinct_structures"] == 2
     assert div["most_common_structure_share"] == pytest.approx(2 / 3)
     assert div["samples_with_reference_structure"] == 2
+    # without edges the three share one part tree, which the reference has
+    assert (div["distinct_part_trees"], div["samples_with_reference_part_tree"]) == (1, 3)
+    assert structure_diversity([_two_leaf_chair(label_b="back_frame")], [a])["samples_with_reference_part_tree"] == 0
 
 
 def test_free_nats_floor_the_kl_of_each_dimension():
@@ -144,40 +147,51 @@ def test_posterior_logvar_init_starts_the_posterior_narrow():
     assert abs(float(jnp.mean(logvar_plain))) < 1.0 and float(jnp.std(logvar_plain)) > 5 * float(jnp.std(logvar_narrow))
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured: He init + warm-up reach 11.9 nats of KL over 32 active "
-                   "dims, but as an offset shared by the three chairs (0 active units); the VAE's "
-                   "collapse is not fixed yet (issue 7)")
-def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes():
-    """A VAE trained on three distinct chairs must keep codes that tell them apart.
+def test_pairwise_posterior_kl_is_the_gaussian_kl():
+    mu, logvar = np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[0.0, 0.0], [0.0, np.log(4.0)]])
+    # dim 0: KL(N(0, 1) || N(1, 1)) = 1/2 both ways; dim 1: KL(N(0, 1) || N(0, 4)) = (1/4 - 1 + log 4) / 2
+    # and KL(N(0, 4) || N(0, 1)) = (4 - 1 - log 4) / 2
+    forward = 0.5 + 0.5 * (0.25 - 1 + np.log(4.0))
+    backward = 0.5 + 0.5 * (4.0 - 1 - np.log(4.0))
+    np.testing.assert_allclose(pairwise_posterior_kl(mu, logvar), [[0, forward], [backward, 0]], rtol=1e-12, atol=1e-15)
+    stats = posterior_statistics(mu, logvar)
+    assert stats["min_pairwise_kl"] == pytest.approx(forward) and stats["median_pairwise_kl"] == pytest.approx((forward + backward) / 2)
 
-    The same 500 steps from StructureNet's init (no warm-up) and from ours (He init, KL
-    warm-up): ours keeps active units (posterior means that vary across the three shapes,
-    Var > 0.01) and at least log 3 = 1.1 nats of KL, StructureNet's setting ends with none.
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="measured: after 500 steps on these three chairs the closest two "
+                   "posteriors are 0.01 nats apart and the three decode to 1 tree (with StructureNet's "
+                   "init the same); the quick chairs' model is not collapsed (README), this tiny one is (issue 7)")
+def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes():
+    """A VAE trained on three distinct chairs, with the quick config's settings (He init, a
+    narrow initial posterior, KL warm-up), must keep codes that tell them apart: every
+    posterior at least 1 nat (KL) from the others', so a code drawn for one chair is at least
+    e times likelier under its own posterior on average, and three distinct free decodings of
+    the posterior means. (Counting "active units", Var over shapes of mu_d > 0.01, was
+    misleading here: 0 to 13 of them come and go between checkpoints of runs whose posteriors
+    overlap to 0.01-0.07 nats.)
     """
     from test_model import armchair, simple_chair
 
     from jaxstruct.data.batch import TreeSpec
+    from jaxstruct.data.semantics import load_semantics
+    from jaxstruct.model.vae import decode_jit, decoded_to_trees
     from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step
 
     trees = [load_shape(EXAMPLE), simple_chair(), armchair()]
     spec = fit_spec(trees, TreeSpec())
     batch = trees_to_batch(trees, spec)
-    found = {}
-    for name, init, warmup in (("ours", "he", 250), ("structurenet", "torch", 0)):
-        config = ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth, encoder_init=init,
-                             decoder_init=init, decode_max_nodes=40, decode_level_width=6)
-        optimizer = make_optimizer(lr=2e-3)
-        step = make_train_step(config, optimizer, kl_warmup_steps=warmup)
-        state = init_train_state(jax.random.key(1), config, optimizer)
-        for _ in range(N_VAE_STEPS):
-            state, _ = step(state, batch)
-        mu, logvar = jax.jit(encode, static_argnums=2)(state.params, batch, config)
-        found[name] = posterior_statistics(np.asarray(mu), np.asarray(logvar))
-        found[name].pop("kl_per_dim")
-    assert found["ours"]["kl_nats"] > np.log(3), found
-    assert found["ours"]["active_units"] >= 2, found
-    assert found["structurenet"]["active_units"] == 0, found
+    config = ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth, encoder_init="he",
+                         decoder_init="he", posterior_logvar_init=-6.0, decode_max_nodes=40, decode_level_width=6)
+    optimizer = make_optimizer(lr=2e-3)
+    step = make_train_step(config, optimizer, kl_warmup_steps=250)
+    state = init_train_state(jax.random.key(1), config, optimizer)
+    for _ in range(N_VAE_STEPS):
+        state, _ = step(state, batch)
+    mu, logvar = (np.asarray(a) for a in jax.jit(encode, static_argnums=2)(state.params, batch, config))
+    decoded = decoded_to_trees(decode_jit(state.params, mu, config), load_semantics())
+    assert posterior_statistics(mu, logvar)["min_pairwise_kl"] >= 1.0
+    assert len({structure_signature(t) for t in decoded}) == 3
 
 
 N_VAE_STEPS = 500

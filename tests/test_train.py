@@ -67,7 +67,17 @@ def test_partnet_and_smoke_configs_load():
     quick = load_config(os.path.join(CONFIGS, "quick_chair.yaml"))
     assert (quick.data.n, quick.data.n_parts, quick.data.bucket_sizes) == (1000, 14, (26,))
     assert quick.data.test_split == "test_no_other_less_than_10_parts.txt"
-    assert (quick.model.encoder_init, quick.model.decoder_init, quick.train.kl_warmup_steps) == ("he", "he", 250)
+    assert (quick.model.encoder_init, quick.model.decoder_init, quick.train.kl_warmup_steps) == ("he", "he", 500)
+    assert (quick.model.posterior_logvar_init, quick.model.feature_size, quick.train.epochs) == (-6.0, 128, 76)
+    # one override string away from StructureNet's settings at the same sizes
+    sn = load_config(os.path.join(CONFIGS, "quick_chair.yaml"), QUICK_STRUCTURENET_OVERRIDES)
+    assert (sn.model.encoder_init, sn.model.decoder_init, sn.model.posterior_logvar_init,
+            sn.train.kl_warmup_steps) == ("torch", "torch", None, 0)
+
+
+# the README's StructureNet-settings run of the quick chairs
+QUICK_STRUCTURENET_OVERRIDES = ["model.encoder_init=torch", "model.decoder_init=torch",
+                                "model.posterior_logvar_init=null", "train.kl_warmup_steps=0"]
 
 
 def test_physics_configs_extend_their_base_and_turn_physics_on():

@@ -129,7 +129,11 @@ def run_recon(args) -> int:
     shown = dict(means, posterior_kl_nats=posterior["kl_nats"], active_latent_dims=posterior["active_dims"],
                  active_latent_units=posterior["active_units"],
                  posterior_mu_spread=posterior["mu_spread"],
-                 distinct_reconstructed_structures=diversity["distinct_structures"])
+                 min_pairwise_posterior_kl=posterior["min_pairwise_kl"],
+                 median_pairwise_posterior_kl=posterior["median_pairwise_kl"],
+                 distinct_reconstructed_structures=diversity["distinct_structures"],
+                 distinct_reconstructed_part_trees=diversity["distinct_part_trees"],
+                 reconstructions_with_a_test_part_tree=diversity["samples_with_reference_part_tree"])
     print(format_table(f"recon: {len(gts)} shapes of {split} (checkpoint step {model.step})", shown))
     return 0
 
@@ -158,6 +162,7 @@ def run_gen(args) -> int:
                            "seed": args.seed, **scores})
     shown = {k: scores[k] for k in ("mmd", "coverage", "sample_to_nearest_reference",
                                     "mean_sample_leaves", "mean_reference_leaves", "distinct_structures",
-                                    "samples_with_reference_structure")}
+                                    "samples_with_reference_structure", "distinct_part_trees",
+                                    "samples_with_reference_part_tree")}
     print(format_table(f"gen: {len(samples)} samples against {len(references)} shapes of {args.split}", shown))
     return 0

@@ -27,6 +27,17 @@ def kl_per_dimension(mu: np.ndarray, logvar: np.ndarray) -> np.ndarray:
     return 0.5 * (np.square(mu) + np.exp(logvar) - 1.0 - logvar)
 
 
+def pairwise_posterior_kl(mu: np.ndarray, logvar: np.ndarray) -> np.ndarray:
+    """KL(q(z|x_i) || q(z|x_j)) in nats between the diagonal Gaussian posteriors (n, F) of n
+    shapes: (n, n), zero on the diagonal. How well a code drawn for one shape tells it from
+    another: a collapsed posterior has every entry near 0, whatever its KL to the prior."""
+    mu, logvar = np.asarray(mu, np.float64), np.asarray(logvar, np.float64)
+    inv_var = np.exp(-logvar)
+    var_ratio = np.exp(logvar)[:, None, :] * inv_var[None, :, :]
+    mahalanobis = np.square(mu[None, :, :] - mu[:, None, :]) * inv_var[None, :, :]
+    return 0.5 * np.sum(var_ratio + mahalanobis - 1 + logvar[None, :, :] - logvar[:, None, :], axis=-1)
+
+
 def posterior_statistics(mu: np.ndarray, logvar: np.ndarray, threshold: float = ACTIVE_KL_NATS) -> dict:
     """Summary of posteriors (n, F) of n shapes.
 
@@ -35,8 +46,9 @@ def posterior_statistics(mu: np.ndarray, logvar: np.ndarray, threshold: float = 
     ``active_units`` (dimensions whose posterior mean varies across the shapes with variance
     above 0.01, Burda et al. 2016: only these can tell shapes apart), ``mu_spread`` (RMS over dimensions of the standard
     deviation of mu across the shapes), ``mean_sigma`` (mean posterior standard deviation),
-    ``mean_pairwise_mu_distance`` (mean Euclidean distance between two shapes' means), and
-    ``kl_per_dim`` (F floats, mean over shapes).
+    ``mean_pairwise_mu_distance`` (mean Euclidean distance between two shapes' means),
+    ``min_pairwise_kl`` / ``median_pairwise_kl`` (nats, ``pairwise_posterior_kl`` over ordered
+    pairs of distinct shapes; 0 for one shape), and ``kl_per_dim`` (F floats, mean over shapes).
     """
     kl = kl_per_dimension(mu, logvar)
     per_dim = kl.mean(axis=0)
@@ -45,14 +57,17 @@ def posterior_statistics(mu: np.ndarray, logvar: np.ndarray, threshold: float = 
     if n > 1:
         sq = np.sum(np.square(mu[:, None, :] - mu[None, :, :]), -1)
         pairwise = float(np.sqrt(sq)[np.triu_indices(n, 1)].mean())
+        between = pairwise_posterior_kl(mu, logvar)[~np.eye(n, dtype=bool)]
+        min_kl, median_kl = float(between.min()), float(np.median(between))
     else:
-        pairwise = 0.0
+        pairwise = min_kl = median_kl = 0.0
     return {"n_shapes": int(n), "kl_nats": float(kl.sum(axis=1).mean()),
             "active_dims": int(np.sum(per_dim > threshold)), "active_threshold_nats": threshold,
             "active_units": int(np.sum(np.var(mu, axis=0) > ACTIVE_UNIT_VARIANCE)),
             "mu_spread": float(np.sqrt(np.mean(np.var(mu, axis=0)))),
             "mean_sigma": float(np.mean(np.exp(0.5 * np.asarray(logvar, np.float64)))),
-            "mean_pairwise_mu_distance": pairwise, "kl_per_dim": per_dim.tolist()}
+            "mean_pairwise_mu_distance": pairwise, "min_pairwise_kl": min_kl, "median_pairwise_kl": median_kl,
+            "kl_per_dim": per_dim.tolist()}
 
 
 def structure_signature(node: Node) -> tuple:
@@ -64,6 +79,12 @@ def structure_signature(node: Node) -> tuple:
     edges = tuple(sorted((*sorted((labels[e.part_a], labels[e.part_b])), e.type) for e in node.edges
                          if 0 <= e.part_a < len(labels) and 0 <= e.part_b < len(labels)))
     return (node.label, kids, edges)
+
+
+def part_tree_signature(node: Node) -> tuple:
+    """``structure_signature`` without the edges: which labelled parts, how nested, ``(label,
+    sorted child signatures)``. Two decodings that differ only in a predicted edge share it."""
+    return (node.label, tuple(sorted(part_tree_signature(c) for c in node.children)))
 
 
 def structure_counts(trees: Sequence[Node]) -> Counter:
@@ -81,4 +102,9 @@ def structure_diversity(samples: Sequence[Node], references: Sequence[Node] | No
         known = set(structure_counts(references))
         out["reference_structures"] = len(known)
         out["samples_with_reference_structure"] = int(sum(v for k, v in counts.items() if k in known))
+    trees = Counter(part_tree_signature(t) for t in samples)
+    out["distinct_part_trees"] = len(trees)
+    if references is not None:
+        known_trees = {part_tree_signature(t) for t in references}
+        out["samples_with_reference_part_tree"] = int(sum(v for k, v in trees.items() if k in known_trees))
     return out
