@@ -87,24 +87,24 @@ def part_tree_signature(node: Node) -> tuple:
     return (node.label, tuple(sorted(part_tree_signature(c) for c in node.children)))
 
 
-def structure_counts(trees: Sequence[Node]) -> Counter:
-    """How many of ``trees`` share each structure signature."""
-    return Counter(structure_signature(t) for t in trees)
+def structure_counts(trees: Sequence[Node], signature=structure_signature) -> Counter:
+    """How many of ``trees`` share each ``signature`` (default: the structure, edges included)."""
+    return Counter(signature(t) for t in trees)
 
 
 def structure_diversity(samples: Sequence[Node], references: Sequence[Node] | None = None) -> dict:
     """``distinct_structures`` among the samples, the share of the most common one, and (with
-    references) how many sample structures occur among the references' (``in_reference``)."""
+    references) how many sample structures occur among the references'; the same for the part
+    trees (``part_tree_signature``: the structure without edges)."""
     counts = structure_counts(samples)
+    trees = structure_counts(samples, part_tree_signature)
     out = {"distinct_structures": len(counts),
-           "most_common_structure_share": max(counts.values()) / max(len(samples), 1) if counts else 0.0}
+           "most_common_structure_share": max(counts.values()) / max(len(samples), 1) if counts else 0.0,
+           "distinct_part_trees": len(trees)}
     if references is not None:
         known = set(structure_counts(references))
+        known_trees = set(structure_counts(references, part_tree_signature))
         out["reference_structures"] = len(known)
         out["samples_with_reference_structure"] = int(sum(v for k, v in counts.items() if k in known))
-    trees = Counter(part_tree_signature(t) for t in samples)
-    out["distinct_part_trees"] = len(trees)
-    if references is not None:
-        known_trees = {part_tree_signature(t) for t in references}
         out["samples_with_reference_part_tree"] = int(sum(v for k, v in trees.items() if k in known_trees))
     return out
