@@ -14,7 +14,8 @@ __version__ = "0.1.0"
 # physics, render and train are the modules of those names, callable as jaxstruct.api.physics,
 # .render and .train (jaxstruct._callable_module says why)
 from jaxstruct import physics, render, train  # noqa: E402
-from jaxstruct.api import Model, leaf_boxes, load_config, load_model, load_shape, save_shape, to_trimesh  # noqa: E402
+from jaxstruct.api import (Model, leaf_boxes, load_config, load_model, load_shape, repair, save_shape,  # noqa: E402
+                           to_trimesh)
 
 __all__ = ["Model", "__version__", "leaf_boxes", "load_config", "load_model", "load_shape", "physics",
-           "render", "save_shape", "to_trimesh", "train"]
+           "render", "repair", "save_shape", "to_trimesh", "train"]

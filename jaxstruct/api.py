@@ -31,12 +31,13 @@ if TYPE_CHECKING:
 
     from jaxstruct.physics.moi import PhysicsConfig
     from jaxstruct.physics.pipeline import ShapeScore
+    from jaxstruct.physics.repair import RepairConfig, RepairResult
     from jaxstruct.train.config import RunConfig
     from jaxstruct.train.inference import TrainedModel
 
 ShapeLike = Union[Node, str, os.PathLike]
 __all__ = ["Model", "ShapeLike", "leaf_boxes", "load_config", "load_model", "load_shape", "physics",
-           "render", "save_shape", "to_trimesh", "train"]
+           "render", "repair", "save_shape", "to_trimesh", "train"]
 
 
 def as_shape(shape: ShapeLike) -> Node:
@@ -88,6 +89,28 @@ def physics(shapes_or_boxes, grad: bool = False, config: PhysicsConfig | None = 
             boxes_list.append(boxes)
             labels_list.append(["part"] * len(boxes))
     return score_shapes(boxes_list, config or PhysicsConfig(), with_grad=grad, labels_list=labels_list)
+
+
+def repair(shape_or_boxes, config: RepairConfig | None = None) -> RepairResult:
+    """Move and resize the leaf boxes (P, 12) of a shape (or path, or boxes) a little until it
+    stands: gradient descent on MOI + Hover Penalty + a gap and a proximity term
+    (``jaxstruct.physics.repair``; README, "Repair").
+
+    Returns a ``RepairResult``: ``boxes`` (P, 12), ``before`` / ``after`` (``ShapeScore``),
+    ``feasible``, ``iterations``, ``max_displacement`` and, for a shape, ``shape``: the repaired
+    tree (same structure, labels and edges). Turns on ``jax_enable_x64``, like ``physics``."""
+    from jaxstruct.physics.repair import RepairConfig, repair_boxes
+    from jaxstruct.shape import replace_leaf_boxes
+
+    config = config or RepairConfig()
+    if isinstance(shape_or_boxes, (Node, str, os.PathLike)):
+        shape = as_shape(shape_or_boxes)
+        result = repair_boxes(leaf_boxes(shape), config)
+        return result._replace(shape=replace_leaf_boxes(shape, result.boxes))
+    boxes = np.asarray(shape_or_boxes, dtype=np.float64)
+    if boxes.ndim != 2 or boxes.shape[1] != 12 or not len(boxes):
+        raise ValueError(f"leaf boxes must be a (P, 12) array with P >= 1 (got shape {boxes.shape})")
+    return repair_boxes(boxes, config)
 
 
 # ----------------------------------------------------------------------------- pictures and meshes
@@ -163,11 +186,19 @@ class Model:
         """The checkpoint directory the parameters came from."""
         return self.trained.checkpoint
 
-    def sample(self, n: int, seed: int = 0) -> list[Node]:
-        """``n`` shapes decoded from z ~ N(0, I) drawn with ``seed``."""
+    def sample(self, n: int, seed: int = 0, prior: str | None = None) -> list[Node]:
+        """``n`` shapes decoded from latents drawn with ``seed``: ``prior`` ``"standard"`` is
+        z ~ N(0, I), ``"fitted"`` the Gaussian fitted to the training shapes' posteriors (None:
+        the run's ``sample.prior``)."""
         from jaxstruct.train.inference import sample_trees
 
-        return sample_trees(self.trained, int(n), seed=int(seed))
+        return sample_trees(self.trained, int(n), seed=int(seed), prior=prior)
+
+    def latent_prior(self, prior: str | None = None):
+        """The ``LatentGaussian`` (mean (F,), scale_tril (F, F)) that ``sample`` draws from."""
+        from jaxstruct.train.inference import latent_prior
+
+        return latent_prior(self.trained, prior)
 
     def decode(self, z: np.ndarray) -> list[Node]:
         """Free decodings of latents z (n, feature_size)."""

@@ -23,7 +23,8 @@ CHAIR = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.j
 
 def test_exports_are_the_documented_names():
     assert sorted(js.__all__) == sorted(["Model", "__version__", "leaf_boxes", "load_config", "load_model",
-                                         "load_shape", "physics", "render", "save_shape", "to_trimesh", "train"])
+                                         "load_shape", "physics", "render", "repair", "save_shape", "to_trimesh",
+                                         "train"])
     assert [name for name in js.__all__ if name != "__version__" and not callable(getattr(js, name))] == []
 
 

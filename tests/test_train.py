@@ -56,6 +56,22 @@ def test_synthetic_chair_yaml_is_the_embedded_default():
     assert (ours.model.encoder_init, ours.model.decoder_init, ours.train.kl_warmup_steps) == ("he", "he", 500)
 
 
+def test_learning_rate_schedules_step_is_structurenets_and_cosine_ends_at_its_fraction():
+    from jaxstruct.train.loop import schedule_settings
+    from jaxstruct.train.step import learning_rate_schedule
+
+    step = learning_rate_schedule(*schedule_settings(default_config(), 10_000))
+    np.testing.assert_allclose([step(499), step(500), step(1499), step(1500)], [1e-3, 9e-4, 8.1e-4, 7.29e-4], rtol=1e-6)
+    config = load_config(None, ["train.lr_schedule=cosine", "train.lr_final_fraction=0.1"])
+    cosine = learning_rate_schedule(*schedule_settings(config, 1000))
+    np.testing.assert_allclose([cosine(0), cosine(500), cosine(1000), cosine(3000)], [1e-3, 5.5e-4, 1e-4, 1e-4],
+                               rtol=1e-6)
+    with pytest.raises(ConfigError, match="train.lr_schedule"):
+        load_config(None, ["train.lr_schedule=linear"])
+    with pytest.raises(ConfigError, match="sample.prior"):
+        load_config(None, ["sample.prior=uniform"])
+
+
 def test_partnet_and_smoke_configs_load():
     partnet = load_config(os.path.join(CONFIGS, "partnet_chair.yaml"))
     assert partnet.data.source == "files"
@@ -610,6 +626,38 @@ def test_python_api_model_agrees_with_the_cli_and_with_itself(reference_run, tmp
     with pytest.raises(ValueError, match="at least 2 steps"):
         model.interpolate(paths[0], paths[1], steps=1)
     capsys.readouterr()
+
+
+def test_fitted_prior_is_the_training_posteriors_moments_and_the_cli_samples_from_it(reference_run, tmp_path,
+                                                                                     capsys):
+    import shutil
+
+    import jax
+
+    import jaxstruct as js
+    from jaxstruct.model.prior import draw
+    from jaxstruct.train.inference import FITTED_PRIOR_FILE
+
+    run_dir = shutil.copytree(reference_run[0], tmp_path / "run")  # the fitted prior is cached beside it
+    model = js.load_model(run_dir)
+    data_dir = pipeline.synthetic_data_dir(model.config.data, str(run_dir))
+    mu, logvar = model.posterior(pipeline.load_split_trees(data_dir, model.config.data.train_split)[1])
+    fitted = model.latent_prior("fitted")
+    np.testing.assert_allclose(fitted.mean, mu.mean(axis=0), rtol=1e-5, atol=1e-6)
+    cov = np.cov(mu.T.astype(np.float64), bias=True) + np.diag(np.exp(logvar.astype(np.float64)).mean(axis=0))
+    np.testing.assert_allclose(fitted.scale_tril @ fitted.scale_tril.T, cov, rtol=1e-4, atol=1e-6)
+    assert os.path.isfile(os.path.join(model.checkpoint, FITTED_PRIOR_FILE))
+    np.testing.assert_array_equal(model.latent_prior("fitted").scale_tril, fitted.scale_tril)  # the cached copy
+    assert model.config.sample.prior == "standard"
+    np.testing.assert_array_equal(model.latent_prior().scale_tril, np.eye(len(fitted.mean)))
+    eps = np.asarray(jax.random.normal(jax.random.key(4), (2, len(fitted.mean))))
+    samples = model.sample(2, seed=4, prior="fitted")
+    assert all(_same_shapes(a, b) for a, b in zip(samples, model.decode(draw(fitted, eps))))
+    assert _cli(["sample", "--checkpoint", str(run_dir), "--n", "2", "--seed", "4", "--prior", "fitted",
+                 "--out", str(tmp_path / "cli")]) == 0
+    written = [load_shape(tmp_path / "cli" / name) for name in sorted(os.listdir(tmp_path / "cli"))]
+    assert all(_same_shapes(a, b) for a, b in zip(samples, written)) and len(written) == 2
+    assert "fitted prior" in capsys.readouterr().out
 
 
 def test_python_api_train_is_the_training_run(reference_run, tiny_config, tmp_path):

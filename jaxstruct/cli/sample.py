@@ -8,10 +8,13 @@ import os
 
 def register(sub) -> None:
     p = sub.add_parser("sample", help="decode random latents into new hierarchies",
-                       description="Decode z ~ N(0, I) into hierarchies; writes DIR/object-0000.json ...")
+                       description="Decode random latents into hierarchies; writes DIR/object-0000.json ...")
     _checkpoint_argument(p)
     p.add_argument("--n", type=int, default=100, help="number of shapes (default 100, as eval_gen_box_vae_chair.sh)")
     p.add_argument("--seed", type=int, default=0, help="seed of the latents (default 0)")
+    p.add_argument("--prior", choices=("standard", "fitted"), default=None,
+                   help="standard: z ~ N(0, I) (StructureNet's); fitted: the Gaussian fitted to the training "
+                        "shapes' posteriors (default: the run's sample.prior)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.set_defaults(handler=run_sample)
 
@@ -86,10 +89,16 @@ def run_sample(args) -> int:
 
     if args.n < 1:
         raise UsageError(f"--n must be at least 1 (got {args.n})")
+    from jaxstruct.train.inference import InferenceError
+
     model = load_model(args.checkpoint)
-    trees = model.sample(args.n, seed=args.seed)
+    prior = args.prior or model.config.sample.prior
+    try:
+        trees = model.sample(args.n, seed=args.seed, prior=prior)
+    except InferenceError as e:
+        raise UsageError(f"{args.checkpoint}: {e}") from None
     write_shapes(args.out, [f"object-{i:04d}.json" for i in range(len(trees))], trees)
-    print(f"wrote {len(trees)} shapes to {args.out} (checkpoint step {model.step})")
+    print(f"wrote {len(trees)} shapes to {args.out} (checkpoint step {model.step}, {prior} prior)")
     return 0
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -145,14 +146,29 @@ def _interval(centers, half, axes, box, direction):
     return mid - radius, mid + radius
 
 
+def _along_normal(centers, half, axes, s: ContactStructure):
+    """Each vertex's interface axis u (V, 3) (the owner's face axis) and the projections
+    ``(lo, hi)`` of its owner and of its other box on it."""
+    u = jnp.take_along_axis(axes[s.owner], s.axis[:, None, None], axis=2)[..., 0]
+    return u, _interval(centers, half, axes, s.owner, u), _interval(centers, half, axes, s.other, u)
+
+
+def vertex_gaps(boxes: jnp.ndarray, structure: ContactStructure, config: ContactConfig = ContactConfig()) -> jnp.ndarray:
+    """(V,) the gap between each vertex's two boxes along its interface normal: 0 where they
+    touch or overlap, 0 at padding. The ground's height is held (no gradient reaches it), so a
+    gap to the ground closes by moving the part, not the ground."""
+    centers, half, axes = with_ground(boxes, structure.part_mask, config)
+    centers = centers.at[-1].set(jax.lax.stop_gradient(centers[-1]))
+    _, (lo_o, hi_o), (lo_x, hi_x) = _along_normal(centers, half, axes, structure)
+    return jnp.where(structure.mask, jnp.maximum(jnp.maximum(lo_x - hi_o, lo_o - hi_x), 0.0), 0.0)
+
+
 def force_system(boxes: jnp.ndarray, structure: ContactStructure,
                  config: ContactConfig = ContactConfig()) -> ForceSystem:
     """The force system of one shape: boxes (P, 12) and its structure → ForceSystem."""
     centers, half, axes = with_ground(boxes, structure.part_mask, config)
     s = structure
-    u = jnp.take_along_axis(axes[s.owner], s.axis[:, None, None], axis=2)[..., 0]  # (V, 3)
-    lo_o, hi_o = _interval(centers, half, axes, s.owner, u)
-    lo_x, hi_x = _interval(centers, half, axes, s.other, u)
+    u, (lo_o, hi_o), (lo_x, hi_x) = _along_normal(centers, half, axes, s)
     height = (jnp.maximum(lo_o, lo_x) + jnp.minimum(hi_o, hi_x)) / 2
     # the host's clipping rule: the boxes closed onto each other along u, then grown
     up, down = lo_x - hi_o, lo_o - hi_x

@@ -1,5 +1,6 @@
-"""Run configuration: YAML files with sections kept apart — ``data``, ``model``, ``train`` and
-``physics`` (the MOI + Hover Penalty terms, off unless ``physics.enabled``).
+"""Run configuration: YAML files with sections kept apart — ``data``, ``model``, ``train``,
+``physics`` (the MOI + Hover Penalty terms, off unless ``physics.enabled``) and ``sample`` (the
+latent distribution new shapes are drawn from).
 
 ``load_config(path, overrides)`` reads a file (any subset of keys; the rest take the defaults
 below, which are ``configs/synthetic_chair.yaml``; ``extends: NAME`` starts from the file NAME
@@ -22,7 +23,8 @@ from typing import Any
 
 import yaml
 
-SECTIONS = ("data", "model", "train", "physics")
+SECTIONS = ("data", "model", "train", "physics", "sample")
+LATENT_PRIORS = ("standard", "fitted")
 DATA_SOURCES = ("synthetic", "files")
 DEFAULT_CONFIG_NAME = "synthetic_chair"
 
@@ -56,6 +58,8 @@ class TrainConfig:
     lr: float = 1e-3
     lr_decay_by: float = 0.9           # multiply the learning rate by this ...
     lr_decay_every: int = 500          # ... every this many optimizer steps (StepLR)
+    lr_schedule: str = "step"          # step: StructureNet's StepLR; cosine: lr -> lr * lr_final_fraction over the run
+    lr_final_fraction: float = 0.01    # cosine: the last step's learning rate over train.lr
     weight_decay: float = 0.0          # StructureNet defines 1e-5 but never passes it to Adam
     kl_warmup_steps: int = 0           # KL weight ramps 0 -> 1 over this many steps (0: StructureNet)
     checkpoint_every: int = 500        # optimizer steps between checkpoints (and one at the end)
@@ -89,6 +93,15 @@ class PhysicsTrainConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class SampleConfig:
+    """Where ``sample`` (and the demo, the experiment) draws latents from."""
+
+    # standard: z ~ N(0, I), StructureNet's; fitted: the Gaussian moment-matched to the training
+    # shapes' aggregate posterior (README, "The quick chairs")
+    prior: str = "standard"
+
+
+@dataclasses.dataclass(frozen=True)
 class RunConfig:
     """A whole run's configuration; ``model`` is a ``ModelConfig``."""
 
@@ -96,6 +109,7 @@ class RunConfig:
     model: Any
     train: TrainConfig
     physics: PhysicsTrainConfig = PhysicsTrainConfig()
+    sample: SampleConfig = SampleConfig()
     path: str | None = dataclasses.field(default=None, compare=False)  # the file it came from
 
 
@@ -140,7 +154,8 @@ def _model_config_class():
 
 def _section_fields(section: str) -> dict[str, Any]:
     """key → type hint of one section."""
-    cls = {"data": DataConfig, "train": TrainConfig, "physics": PhysicsTrainConfig}.get(section) or _model_config_class()
+    cls = {"data": DataConfig, "train": TrainConfig, "physics": PhysicsTrainConfig,
+           "sample": SampleConfig}.get(section) or _model_config_class()
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
 
@@ -225,7 +240,7 @@ def config_to_dict(config: RunConfig) -> dict[str, dict]:
     return {"data": {k: plain(v) for k, v in dataclasses.asdict(config.data).items()},
             "model": {k: plain(v) for k, v in model.items()},
             "train": {k: plain(v) for k, v in dataclasses.asdict(config.train).items()},
-            "physics": dataclasses.asdict(config.physics)}
+            "physics": dataclasses.asdict(config.physics), "sample": dataclasses.asdict(config.sample)}
 
 
 def config_from_dict(data: Any, source: str = "<dict>", overrides: list[str] = ()) -> RunConfig:
@@ -252,6 +267,7 @@ def config_from_dict(data: Any, source: str = "<dict>", overrides: list[str] = (
                        model=_build_model_config(model_cls, sections["model"], source),
                        train=TrainConfig(**sections["train"]),
                        physics=PhysicsTrainConfig(**sections["physics"]),
+                       sample=SampleConfig(**sections["sample"]),
                        path=None if source.startswith(("<", "override")) else source)
     validate_config(config, source)
     return config
@@ -369,6 +385,7 @@ def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
     from jaxstruct.model.config import INIT_SCHEMES
     from jaxstruct.train.physics_loss import DECODINGS, HOST_MODES, MAX_PARTS
+    from jaxstruct.train.step import LR_SCHEDULES
 
     data, train, physics = config.data, config.train, config.physics
     checks = [
@@ -383,6 +400,9 @@ def validate_config(config: RunConfig, source: str) -> None:
         (train.lr > 0, "train.lr", "must be positive"),
         (0 < train.lr_decay_by <= 1, "train.lr_decay_by", "must be in (0, 1]"),
         (train.lr_decay_every >= 1, "train.lr_decay_every", "must be at least 1"),
+        (train.lr_schedule in LR_SCHEDULES, "train.lr_schedule", f"must be one of {', '.join(LR_SCHEDULES)}"),
+        (0 <= train.lr_final_fraction <= 1, "train.lr_final_fraction", "must be in [0, 1]"),
+        (config.sample.prior in LATENT_PRIORS, "sample.prior", f"must be one of {', '.join(LATENT_PRIORS)}"),
         (train.weight_decay >= 0, "train.weight_decay", "must be non-negative"),
         (train.kl_warmup_steps >= 0, "train.kl_warmup_steps", "must be non-negative"),
         (config.model.encoder_init in INIT_SCHEMES, "model.encoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),

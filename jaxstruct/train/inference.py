@@ -44,8 +44,7 @@ def load_trained(path: str) -> TrainedModel:
     else:
         config = config_from_dict(ckpt.read_metadata(checkpoint_dir).get("config"), checkpoint_dir)
     t = config.train
-    optimizer = make_optimizer(lr=t.lr, decay_every=t.lr_decay_every, decay_rate=t.lr_decay_by,
-                               weight_decay=t.weight_decay)
+    optimizer = make_optimizer(weight_decay=t.weight_decay)  # the state's structure; its schedule is not used
     template = init_train_state(jax.random.key(0), config.model, optimizer)
     state, meta = ckpt.load_pytree(checkpoint_dir, like=template)
     return TrainedModel(config, state.params, int(meta.get("step", int(state.step))), checkpoint_dir,
@@ -57,12 +56,55 @@ def _chunks(n: int, size: int):
         yield start, min(start + size, n)
 
 
-def sample_trees(model: TrainedModel, n: int, seed: int = 0, batch_size: int = DEFAULT_BATCH) -> list[Node]:
-    """``n`` hierarchies decoded from z ~ N(0, I) of shape (n, feature_size) drawn with ``seed``."""
+FITTED_PRIOR_FILE = "latent_prior_fitted.npz"  # in the checkpoint directory, written on first use
+
+
+def latent_prior(model: TrainedModel, kind: str | None = None):
+    """The ``LatentGaussian`` to sample from: ``kind`` (default the run's ``sample.prior``)
+    ``"standard"`` is N(0, I); ``"fitted"`` is moment-matched to the posteriors of the run's
+    training split, computed once a checkpoint and kept beside it. Raises ``InferenceError``."""
+    from jaxstruct.model import prior
+    from jaxstruct.train.config import LATENT_PRIORS
+
+    kind = model.config.sample.prior if kind is None else kind
+    if kind not in LATENT_PRIORS:
+        raise InferenceError(f"latent prior must be one of {', '.join(LATENT_PRIORS)} (got {kind!r})")
+    f = model.config.model.feature_size
+    if kind == "standard":
+        return prior.standard(f)
+    cached = os.path.join(model.checkpoint, FITTED_PRIOR_FILE)
+    if os.path.isfile(cached):
+        with np.load(cached) as saved:
+            return prior.LatentGaussian(saved["mean"], saved["scale_tril"])
+    fitted = prior.fit_gaussian(*posteriors(model, _training_trees(model)))
+    try:
+        np.savez(cached, mean=fitted.mean, scale_tril=fitted.scale_tril)
+    except OSError:
+        pass  # a read-only checkpoint: fitted again next time
+    return fitted
+
+
+def _training_trees(model: TrainedModel) -> list[Node]:
+    from jaxstruct.train import input_pipeline as pipeline
+
+    data = model.config.data
+    try:
+        return pipeline.load_split_trees(pipeline.prepare_data_dir(data, model.run_dir), data.train_split)[1]
+    except pipeline.DataError as e:
+        raise InferenceError(f"the fitted prior needs the run's training shapes: {e} "
+                             "(or sample from the standard prior)") from None
+
+
+def sample_trees(model: TrainedModel, n: int, seed: int = 0, batch_size: int = DEFAULT_BATCH,
+                 prior: str | None = None) -> list[Node]:
+    """``n`` hierarchies decoded from latents drawn with ``seed`` from ``latent_prior(model, prior)``;
+    the same seed gives the same standard-normal draws whatever the prior."""
     import jax
 
-    z = np.asarray(jax.random.normal(jax.random.key(seed), (n, model.config.model.feature_size)))
-    return decode_latents(model, z, batch_size)
+    from jaxstruct.model.prior import draw
+
+    eps = np.asarray(jax.random.normal(jax.random.key(seed), (n, model.config.model.feature_size)))
+    return decode_latents(model, draw(latent_prior(model, prior), eps), batch_size)
 
 
 def decode_latents(model: TrainedModel, z: np.ndarray, batch_size: int = DEFAULT_BATCH) -> list[Node]:

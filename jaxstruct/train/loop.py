@@ -69,10 +69,17 @@ class Position(NamedTuple):
 
 # ----------------------------------------------------------------------------- small helpers
 
-def learning_rate(config: RunConfig, n_updates: int) -> float:
-    """StructureNet's StepLR: ``lr * lr_decay_by ** (n_updates // lr_decay_every)``."""
+def schedule_settings(config: RunConfig, total_steps: int) -> tuple:
+    """The arguments of ``step.learning_rate_schedule`` for a run of ``total_steps`` updates."""
     t = config.train
-    return t.lr * t.lr_decay_by ** (n_updates // t.lr_decay_every)
+    return (t.lr, t.lr_decay_every, t.lr_decay_by, t.lr_schedule, int(total_steps), t.lr_final_fraction)
+
+
+def planned_steps(config: RunConfig, train: Prepared) -> int:
+    """Optimizer steps the configured run makes: epochs of ``train``'s batches, capped by max_steps."""
+    t = config.train
+    total = sum(math.ceil(len(b.indices) / t.batch_size) for b in train.buckets) * t.epochs
+    return total if t.max_steps is None else min(total, t.max_steps)
 
 
 # progress-bar name -> summed loss terms (StructureNet's console columns)
@@ -226,6 +233,7 @@ class _Setup(NamedTuple):
     train: Prepared
     val: Prepared
     optimizer: object
+    learning_rate: Callable    # optimizer step -> learning rate
     train_step: Callable
     eval_step: Callable
     initial_state: object
@@ -248,7 +256,7 @@ def load_model_semantics(config: RunConfig):
 def _setup(config: RunConfig, run_dir: str) -> _Setup:
     import jax
 
-    from jaxstruct.train.step import init_train_state
+    from jaxstruct.train.step import init_train_state, learning_rate_schedule
 
     sem = load_model_semantics(config)
     try:
@@ -273,14 +281,16 @@ def _setup(config: RunConfig, run_dir: str) -> _Setup:
         raise TrainError(str(e)) from None
     t = config.train
     physics = physics_settings(config, train_trees)
-    optimizer, train_step, eval_step = step_functions(config.model, t.lr, t.lr_decay_every,
-                                                      t.lr_decay_by, t.weight_decay, t.kl_warmup_steps, physics)
+    schedule = schedule_settings(config, planned_steps(config, train))
+    optimizer, train_step, eval_step = step_functions(config.model, schedule, t.weight_decay,
+                                                      t.kl_warmup_steps, physics)
     mesh = sharding.data_mesh()
     problem = sharding.check_batch_size(t.batch_size, mesh)
     if problem:
         raise TrainError(problem)
     state = init_train_state(jax.random.key(t.seed), config.model, optimizer)
-    return _Setup(data_dir, sem, train, val, optimizer, train_step, eval_step, state, mesh)
+    return _Setup(data_dir, sem, train, val, optimizer, learning_rate_schedule(*schedule), train_step,
+                  eval_step, state, mesh)
 
 
 def physics_settings(config: RunConfig, train_trees: list):
@@ -302,14 +312,14 @@ def physics_settings(config: RunConfig, train_trees: list):
 
 
 @functools.lru_cache(maxsize=4)
-def step_functions(model_config, lr: float, decay_every: int, decay_rate: float, weight_decay: float,
-                   kl_warmup_steps: int = 0, physics=None):
+def step_functions(model_config, schedule: tuple, weight_decay: float, kl_warmup_steps: int = 0, physics=None):
     """``(optimizer, train_step, eval_step)``, cached so that runs in one process (a resumed run,
-    tests) reuse the compiled steps. ``physics``: ``PhysicsLossSettings`` or None."""
+    tests) reuse the compiled steps. ``schedule``: ``schedule_settings``; ``physics``:
+    ``PhysicsLossSettings`` or None."""
     from jaxstruct.train import physics_loss as pl
-    from jaxstruct.train.step import make_eval_step, make_optimizer, make_train_step
+    from jaxstruct.train.step import learning_rate_schedule, make_eval_step, make_optimizer, make_train_step
 
-    optimizer = make_optimizer(lr=lr, decay_every=decay_every, decay_rate=decay_rate, weight_decay=weight_decay)
+    optimizer = make_optimizer(weight_decay=weight_decay, schedule=learning_rate_schedule(*schedule))
     extra = None if physics is None else pl.PhysicsLoss(physics, model_config)
     warmup = (0, 0) if physics is None else (physics.start_step, physics.warmup_steps)
     train_step = make_train_step(model_config, optimizer, extra_loss=extra, kl_warmup_steps=kl_warmup_steps,
@@ -387,7 +397,7 @@ class _Run:
 
     def _row(self, split: str, values: dict[str, float], n_updates: int) -> dict:
         return {"split": split, "epoch": self.position.epoch, "step": self.step,
-                "lr": learning_rate(self.config, n_updates), "wall_s": time.perf_counter() - self.started,
+                "lr": float(self.setup.learning_rate(n_updates)), "wall_s": time.perf_counter() - self.started,
                 **values, "skipped_updates": self.n_skipped}
 
     def train_on(self, planned: pipeline.PlannedBatch, batch_number: int) -> dict[str, float]:
@@ -491,8 +501,7 @@ def train(config: RunConfig, run_dir: str, resume: bool = False, *,
     def budget_left() -> bool:
         return t.max_steps is None or run.step < t.max_steps
 
-    total_steps = batches_per_epoch(setup, t.batch_size) * t.epochs
-    total_steps = total_steps if t.max_steps is None else min(total_steps, t.max_steps)
+    total_steps = planned_steps(config, setup.train)
     bar = _progress_bar(total_steps, min(run.step, total_steps), t.progress)
     checkpoint = resume_from
     try:

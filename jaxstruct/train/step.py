@@ -28,11 +28,27 @@ class TrainState(NamedTuple):
     n_skipped: jax.Array = np.zeros((), np.int32)  # steps skipped by the NaN guard
 
 
+LR_SCHEDULES = ("step", "cosine")
+
+
+def learning_rate_schedule(lr: float = 1e-3, decay_every: int = 500, decay_rate: float = 0.9,
+                           kind: str = "step", total_steps: int = 0,
+                           final_fraction: float = 0.01) -> optax.Schedule:
+    """The learning rate at each optimizer step. ``"step"``: StructureNet's staircase StepLR,
+    ``lr * decay_rate ** (step // decay_every)``; ``"cosine"``: a cosine from ``lr`` down to
+    ``lr * final_fraction`` at ``total_steps`` (a short run that ends converged), flat after."""
+    if kind == "cosine":
+        return optax.cosine_decay_schedule(lr, decay_steps=max(int(total_steps), 1), alpha=final_fraction)
+    if kind != "step":
+        raise ValueError(f"learning-rate schedule must be one of {', '.join(LR_SCHEDULES)} (got {kind!r})")
+    return optax.exponential_decay(lr, transition_steps=decay_every, decay_rate=decay_rate, staircase=True)
+
+
 def make_optimizer(lr: float = 1e-3, decay_every: int = 500, decay_rate: float = 0.9,
-                   weight_decay: float = 0.0) -> optax.GradientTransformation:
-    """Adam with StructureNet's staircase schedule ``lr * decay_rate ** (step // decay_every)``."""
-    schedule = optax.exponential_decay(lr, transition_steps=decay_every, decay_rate=decay_rate,
-                                       staircase=True)
+                   weight_decay: float = 0.0, schedule: optax.Schedule | None = None) -> optax.GradientTransformation:
+    """Adam on ``schedule`` (default: StructureNet's staircase ``lr * decay_rate ** (step // decay_every)``)."""
+    if schedule is None:
+        schedule = learning_rate_schedule(lr, decay_every, decay_rate)
     return optax.chain(optax.add_decayed_weights(weight_decay), optax.scale_by_adam(),
                        optax.scale_by_learning_rate(schedule))
 

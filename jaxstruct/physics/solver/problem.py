@@ -192,14 +192,14 @@ def solve_hessian(hess: jnp.ndarray, rhs: jnp.ndarray) -> jnp.ndarray:
     return (jax.scipy.linalg.cho_solve(factor, rhs.reshape(-1) * scale) * scale).reshape(rhs.shape)
 
 
-def _scales(system: ForceSystem):
-    """Total weight W and length scale L of the active parts (both differentiable)."""
-    active = system.part_active
-    weight = jnp.sum(jnp.where(active, system.weights, 0.0))
+def scales(weights: jnp.ndarray, centroids: jnp.ndarray, active: jnp.ndarray):
+    """Total weight W and length scale L of the active parts (both differentiable): weights (P,),
+    centroids (P, 3), active (P,) bool → ``(W, L)``, L = sqrt(centroid spread + mean part size^2)."""
+    weight = jnp.sum(jnp.where(active, weights, 0.0))
     n = jnp.maximum(jnp.sum(active), 1)
-    mean = jnp.sum(jnp.where(active[:, None], system.centroids, 0.0), axis=0) / n
-    spread = jnp.sum(jnp.where(active, jnp.sum((system.centroids - mean) ** 2, axis=1), 0.0)) / n
-    size = jnp.sum(jnp.where(active, jnp.cbrt(jnp.maximum(system.weights, 1e-30)), 0.0)) / n
+    mean = jnp.sum(jnp.where(active[:, None], centroids, 0.0), axis=0) / n
+    spread = jnp.sum(jnp.where(active, jnp.sum((centroids - mean) ** 2, axis=1), 0.0)) / n
+    size = jnp.sum(jnp.where(active, jnp.cbrt(jnp.maximum(weights, 1e-30)), 0.0)) / n
     # no active part (nothing grounded, or a padding shape): unit scales keep the solve finite
     length = jnp.sqrt(jnp.where(jnp.any(active), spread + size**2, 1.0))
     return jnp.maximum(weight, 1e-30), length
@@ -207,7 +207,7 @@ def _scales(system: ForceSystem):
 
 def dual_problem(system: ForceSystem, relax: Relaxation) -> tuple[DualProblem, jnp.ndarray, jnp.ndarray]:
     """The normalised dual of a force system, with its weight and length scales."""
-    weight, length = _scales(system)
+    weight, length = scales(system.weights, system.centroids, system.part_active)
     centroids_ext = jnp.concatenate([system.centroids, jnp.zeros((1, 3), system.centroids.dtype)])
     n_parts = system.centroids.shape[0]
 

@@ -1,0 +1,161 @@
+"""Shape repair: move and resize a shape's leaf boxes, a little, until it stands.
+
+``repair_boxes(boxes)`` runs gradient descent on the leaves' centres and sizes (their axes are
+kept) on::
+
+    J = w_moi MOI / W0^2 + w_hp HP / L0 + w_gap sum_{v loaded} (gap_v / L0)^2
+        + proximity sum_p (|dc_p|^2 + |ds_p|^2) / L0^2
+
+W0, L0: the input's total weight and length scale (``solver.problem.scales``), so J has no units.
+MOI and the Hover Penalty see contacts only where parts touch, and a part that should rest on
+another (a leg short of the ground, an arm above the seat) touches nothing: no gradient of
+either brings it down. So the repair's physics counts parts within ``reach`` as touching (the
+contact rule's gap closing, ``ContactConfig(contact_tol=reach, ground_tol=reach)``), which tells
+which of those gaps the shape leans on, and the gap term closes the gaps at the vertices that
+carry compression (more than ``LOADED`` W0, decided afresh each step, no gradient): gaps that
+carry no load are left open, and a light part's gap counts as much as a heavy one's. Interfaces are recomputed on the host at every trial point. The descent is in the metric
+of the parts' weights (a part's gradient divided by its weight over the mean part weight), so
+light parts move before heavy ones (an arm drops onto the seat rather than the seat rising to
+it); each step moves one box parameter by at most ``step`` L0 (a backtracking line search on J).
+The verdict, and the stop, is the ordinary physics (``PhysicsConfig()``: the exact MOI and the
+standard tolerances): feasible when MOI <= ``moi_tol`` and no part hovers.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxstruct.geometry.interfaces import compute_interfaces
+from jaxstruct.physics.moi import PhysicsConfig, shape_physics
+from jaxstruct.physics.pipeline import ShapeScore, bucket_for, score_shapes
+from jaxstruct.physics.solver.problem import scales
+from jaxstruct.physics.system import pad_boxes, pad_structure, vertex_gaps
+
+
+# a vertex carrying more compression than this times the total weight holds its gap's parts up
+LOADED = 1e-6
+
+
+class RepairConfig(NamedTuple):
+    """Weights and limits of ``repair_boxes`` (lengths in units of the shape's L0)."""
+
+    reach: float = 0.08                  # parts closer than this may be made to touch (shape units)
+    w_moi: float = 1.0
+    w_hp: float = 1.0
+    w_gap: float = 1.0
+    proximity: float = 1e-3
+    step: float = 0.02                   # first line-search step: the largest change, times L0
+    min_step: float = 1e-6               # give up when the line search needs a shorter step
+    max_iters: int = 300
+    min_size: float = 0.2                # sizes stay above this fraction of their input
+    moi_tol: float = 1e-9                # feasible: exact MOI at most this and nothing hovering
+    physics: PhysicsConfig = PhysicsConfig()  # the verdict's physics (``jaxstruct moi``'s)
+
+
+class RepairResult(NamedTuple):
+    """``repair_boxes``'s answer for one shape of P leaves."""
+
+    boxes: np.ndarray                    # (P, 12) the repaired leaf boxes (axes unchanged)
+    before: ShapeScore                   # the verdict's physics of the input ...
+    after: ShapeScore                    # ... and of the repaired boxes
+    feasible: bool                       # after.moi <= moi_tol and no part hovers
+    iterations: int                      # descent steps taken
+    max_displacement: float              # the largest distance a box corner moved (shape units)
+    shape: object = None                 # the repaired Node, where a shape was given (``jaxstruct.repair``)
+
+
+def is_feasible(score: ShapeScore, moi_tol: float) -> bool:
+    return bool(score.moi <= moi_tol and score.grounded.all())
+
+
+def corner_displacement(before: np.ndarray, after: np.ndarray) -> float:
+    """The largest distance any corner of any box moved, boxes (P, 12) → float."""
+    from jaxstruct.geometry.boxes import box_frames, corners
+
+    return float(np.max(np.linalg.norm(corners(box_frames(after)) - corners(box_frames(before)), axis=-1)))
+
+
+def _reach_physics(config: RepairConfig) -> PhysicsConfig:
+    contact = config.physics.contact._replace(contact_tol=config.reach, ground_tol=config.reach)
+    return config.physics._replace(contact=contact, exact=False)
+
+
+@functools.cache
+def _objective(config: RepairConfig):
+    """jit(value_and_grad) of J in the centres and sizes (P, 6), given the padded structure."""
+    physics = _reach_physics(config)
+
+    def objective(params, axes, structure, start, weight, length):
+        boxes = jnp.concatenate([params, axes], axis=1)
+        result = shape_physics(boxes, structure, physics)
+        loaded = jax.lax.stop_gradient(result.compression > LOADED * weight)
+        gaps = vertex_gaps(boxes, structure, physics.contact) / length
+        moved = jnp.where(structure.part_mask[:, None], params - start, 0.0) / length
+        return (config.w_moi * result.moi / weight**2 + config.w_hp * result.hover_penalty / length
+                + config.w_gap * jnp.sum(jnp.where(loaded, gaps**2, 0.0)) + config.proximity * jnp.sum(moved**2))
+
+    return jax.jit(jax.value_and_grad(objective))
+
+
+class _Point(NamedTuple):
+    params: np.ndarray                   # (P, 6) centres and sizes
+    value: float
+    grad: np.ndarray                     # (P, 6)
+
+
+def repair_boxes(boxes: np.ndarray, config: RepairConfig = RepairConfig()) -> RepairResult:
+    """Repair one shape's leaf boxes (P, 12); see the module docstring. float64 throughout."""
+    jax.config.update("jax_enable_x64", True)
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 12)
+    n_parts = len(boxes)
+    bucket_parts = bucket_for(n_parts, 0).n_parts
+    axes = jnp.asarray(pad_boxes(boxes, bucket_parts)[:, 6:])
+    start = pad_boxes(boxes, bucket_parts)[:, :6]
+    weight, length = (float(x) for x in scales(np.prod(boxes[:, 3:6], axis=1), boxes[:, :3], np.ones(n_parts, bool)))
+    reach_contact = _reach_physics(config).contact
+    min_sizes = config.min_size * boxes[:, 3:6]
+    part_weights = np.prod(boxes[:, 3:6], axis=1)
+    inverse_mass = np.zeros((bucket_parts, 1))
+    inverse_mass[:n_parts, 0] = np.mean(part_weights) / np.maximum(part_weights, 1e-12 * np.max(part_weights))
+    fn = _objective(config)
+
+    def evaluate(params: np.ndarray) -> _Point:
+        leaves = np.concatenate([params[:n_parts], boxes[:, 6:]], axis=1)
+        interfaces = compute_interfaces(leaves, reach_contact)
+        bucket = bucket_for(n_parts, len(interfaces.vert_iface))
+        structure = jax.tree.map(jnp.asarray, pad_structure(interfaces, bucket_parts, bucket.n_verts))
+        value, grad = fn(jnp.asarray(params), axes, structure, jnp.asarray(start), weight, length)
+        return _Point(params, float(value), np.asarray(grad))
+
+    def verdict(params: np.ndarray) -> ShapeScore:
+        leaves = np.concatenate([params[:n_parts], boxes[:, 6:]], axis=1)
+        return score_shapes([leaves], config.physics)[0]
+
+    before = verdict(start)
+    point, score, step, iterations = evaluate(start), before, config.step * length, 0
+    while not is_feasible(score, config.moi_tol) and iterations < config.max_iters:
+        g = inverse_mass * point.grad
+        scale = np.max(np.abs(g))
+        if not np.isfinite(scale) or scale == 0:
+            break
+        direction = -g / scale
+        trial = None
+        while step >= config.min_step * length:
+            params = point.params + step * direction
+            params[:n_parts, 3:6] = np.maximum(params[:n_parts, 3:6], min_sizes)
+            trial = evaluate(params)
+            if trial.value < point.value:
+                break
+            step, trial = step / 2, None
+        if trial is None:
+            break
+        point, step, iterations = trial, min(2 * step, config.step * length), iterations + 1
+        score = verdict(point.params)
+    repaired = np.concatenate([point.params[:n_parts], boxes[:, 6:]], axis=1)
+    return RepairResult(boxes=repaired, before=before, after=score, feasible=is_feasible(score, config.moi_tol),
+                        iterations=iterations, max_displacement=corner_displacement(boxes, repaired))
