@@ -105,7 +105,7 @@ def repair(shape_or_boxes, config: RepairConfig | None = None) -> RepairResult:
     config = config or RepairConfig()
     if isinstance(shape_or_boxes, (Node, str, os.PathLike)):
         shape = as_shape(shape_or_boxes)
-        result = repair_boxes(leaf_boxes(shape), config)
+        result = repair_boxes(leaf_boxes(shape), config, labels=leaf_labels(shape))
         return result._replace(shape=replace_leaf_boxes(shape, result.boxes))
     boxes = np.asarray(shape_or_boxes, dtype=np.float64)
     if boxes.ndim != 2 or boxes.shape[1] != 12 or not len(boxes):

@@ -13,7 +13,7 @@ from jaxstruct.frames import box_rotations
 from jaxstruct.io import load_shape, save_shape
 from jaxstruct.physics.pipeline import host_force_system, score_shapes
 from jaxstruct.physics.reference import exact_moi
-from jaxstruct.shape import Node, iter_nodes, leaf_boxes, make_leaf
+from jaxstruct.shape import Node, iter_nodes, leaf_boxes, leaf_labels, make_leaf
 
 CHAIR = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 BACK, SEAT, FIRST_LEG = 0, 1, 2
@@ -72,11 +72,12 @@ def test_broken_chairs_are_repaired_with_small_changes(name):
     np.testing.assert_array_equal(result.boxes[:, 6:], boxes[:, 6:])  # orientations kept
 
 
-def test_a_feasible_chair_is_left_as_it_is():
-    boxes = leaf_boxes(chair())
-    result = js.repair(boxes)
+def test_a_feasible_chair_is_left_as_it_is_and_a_shape_comes_back_as_a_shape():
+    result = js.repair(chair())
     assert result.feasible and result.iterations == 0 and result.max_displacement == 0.0
-    np.testing.assert_array_equal(result.boxes, boxes)
+    np.testing.assert_array_equal(result.boxes, leaf_boxes(chair()))
+    np.testing.assert_array_equal(leaf_boxes(result.shape), result.boxes)
+    assert list(result.after.labels) == leaf_labels(chair()) == leaf_labels(result.shape)
 
 
 def test_an_arm_beyond_reach_is_brought_down_by_the_hover_penalty():

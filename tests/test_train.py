@@ -438,17 +438,17 @@ def test_metrics_csv_columns_and_rows(reference_run, tiny_config):
 
 
 @pytest.mark.slow
-def test_training_with_physics_logs_moi_and_hover_penalty(tiny_config, tmp_path):
-    """MOI + HP in the loss on every shape: metrics.csv gains their columns, train and val, and
-    the total is StructureNet's terms plus the physics term."""
+def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(tiny_config, tmp_path):
+    """``run_experiment``: the baseline and the physics model (MOI + HP in the loss on every shape:
+    metrics.csv gains their columns, train and val, and the total is StructureNet's terms plus
+    the physics term), the same latents sampled from each, the report with its figures."""
     import dataclasses
 
-    from jaxstruct.train.loop import train
+    from jaxstruct.eval.physics_experiment import REPORT_KEYS, run_experiment
 
-    config = dataclasses.replace(tiny_config, physics=dataclasses.replace(tiny_config.physics, enabled=True),
-                                 train=dataclasses.replace(tiny_config.train, epochs=1))
-    summary = train(config, str(tmp_path / "physics"))
-    rows = _csv_rows(str(tmp_path / "physics"), drop=())
+    config = dataclasses.replace(tiny_config, train=dataclasses.replace(tiny_config.train, epochs=1))
+    report = run_experiment(config, str(tmp_path / "exp"))
+    rows = _csv_rows(str(tmp_path / "exp" / "physics"), drop=())
     assert set(EXPECTED_COLUMNS) | {"moi", "hover_penalty", "physics", "physics_left_out"} == set(rows[0])
     for row in rows:
         moi, hover, physics = float(row["moi"]), float(row["hover_penalty"]), float(row["physics"])
@@ -457,7 +457,30 @@ def test_training_with_physics_logs_moi_and_hover_penalty(tiny_config, tmp_path)
         assert float(row["total"]) == pytest.approx(parts, rel=1e-5)
     assert {r["split"] for r in rows} == {"train", "val"}
     assert max(float(r["physics"]) for r in rows) > 0  # the random network's chairs do not stand
-    assert summary["skipped_updates"] == 0
+    assert set(EXPECTED_COLUMNS) == set(_csv_rows(str(tmp_path / "exp" / "baseline"), drop=())[0])
+
+    with open(tmp_path / "exp" / "report.json") as f:
+        saved = json.load(f)
+    data_dir = pipeline.prepare_data_dir(config.data, str(tmp_path / "exp" / "baseline"))
+    n_test = len(pipeline.load_split_trees(data_dir, config.data.test_split)[1])
+    for name in ("baseline", "physics"):
+        assert set(REPORT_KEYS) <= set(saved[name]) and saved[name] == {k: report[name][k] for k in REPORT_KEYS}
+        assert saved[name]["n_samples"] == n_test
+        assert sorted(os.listdir(tmp_path / "exp" / name / "samples")) == [f"object-{i:04d}.json" for i in range(n_test)]
+        details = saved["details"]["models"][name]
+        assert 0 <= saved[name]["hovering_samples"] == sum(details["hovering"]) <= n_test
+        assert saved[name]["median_moi"] == pytest.approx(float(np.median(details["moi"])))
+        assert 0 < saved[name]["coverage"] <= 1 and saved[name]["recon_chamfer"] > 0 and saved[name]["train_seconds"] > 0
+    assert saved["details"]["physics_curves"]["step"] == [int(r["step"]) for r in rows if r["split"] == "train"]
+    text = (tmp_path / "exp" / "report.md").read_text()
+    for figure in ("histograms.png", "worst_samples.png", "physics_losses.png"):
+        assert f"]({figure})" in text and (tmp_path / "exp" / figure).stat().st_size > 5000
+    assert all(key in text for key in REPORT_KEYS)
+
+
+def test_experiment_cli_reports_a_bad_override_in_one_line(capsys):
+    assert _cli(["experiment", "physics", "--config", "smoke", "--out", "unused", "train.epochs=zero"]) == 2
+    assert "train.epochs" in _one_line_error(capsys)
 
 
 def test_resume_after_a_kill_is_bit_exact(reference_run, tiny_config, tmp_path):

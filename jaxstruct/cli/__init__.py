@@ -8,7 +8,8 @@ import sys
 
 # Modules under jaxstruct.cli, each defining register(subparsers) -> None; a subcommand's
 # handler returns the exit status.
-_COMMAND_MODULES = ("data", "moi", "repair", "render", "gallery", "bench", "demo", "train", "sample", "eval")
+_COMMAND_MODULES = ("data", "moi", "repair", "render", "gallery", "bench", "demo", "train", "sample", "eval",
+                    "experiment")
 
 
 # Subcommands that never compile with JAX: the persistent compilation cache is not set up for

@@ -3,7 +3,7 @@
 ``repair_boxes(boxes)`` runs gradient descent on the leaves' centres and sizes (their axes are
 kept) on::
 
-    J = w_moi MOI / W0^2 + w_hp HP / L0 + w_gap sum_{v loaded} (gap_v / L0)^2
+    J = w_moi MOI / W0^2 + w_hp HP / L0 + w_gap sum_{v loaded} ((gap_v - tol_v)_+ / L0)^2
         + proximity sum_p (|dc_p|^2 + |ds_p|^2) / L0^2
 
 W0, L0: the input's total weight and length scale (``solver.problem.scales``), so J has no units.
@@ -12,8 +12,10 @@ another (a leg short of the ground, an arm above the seat) touches nothing: no g
 either brings it down. So the repair's physics counts parts within ``reach`` as touching (the
 contact rule's gap closing, ``ContactConfig(contact_tol=reach, ground_tol=reach)``), which tells
 which of those gaps the shape leans on, and the gap term closes the gaps at the vertices that
-carry compression (more than ``LOADED`` W0, decided afresh each step, no gradient): gaps that
-carry no load are left open, and a light part's gap counts as much as a heavy one's. Interfaces are recomputed on the host at every trial point. The descent is in the metric
+carry compression (more than ``LOADED`` W0, decided afresh each step, no gradient) down to the
+verdict's tolerance tol_v (``contact_tol``, ``ground_tol`` to the ground), which already counts
+as contact: gaps that carry no load are left open, and a light part's gap counts as much as a
+heavy one's. Interfaces are recomputed on the host at every trial point. The descent is in the metric
 of the parts' weights (a part's gradient divided by its weight over the mean part weight), so
 light parts move before heavy ones (an arm drops onto the seat rather than the seat rising to
 it); each step moves one box parameter by at most ``step`` L0 (a backtracking line search on J).
@@ -24,7 +26,7 @@ standard tolerances): feasible when MOI <= ``moi_tol`` and no part hovers.
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -88,13 +90,18 @@ def _reach_physics(config: RepairConfig) -> PhysicsConfig:
 @functools.cache
 def _objective(config: RepairConfig):
     """jit(value_and_grad) of J in the centres and sizes (P, 6), given the padded structure."""
-    physics = _reach_physics(config)
+    physics, verdict = _reach_physics(config), config.physics.contact
 
     def objective(params, axes, structure, start, weight, length):
         boxes = jnp.concatenate([params, axes], axis=1)
         result = shape_physics(boxes, structure, physics)
         loaded = jax.lax.stop_gradient(result.compression > LOADED * weight)
-        gaps = vertex_gaps(boxes, structure, physics.contact) / length
+        # a gap the verdict's physics already counts as contact needs no closing
+        gaps = vertex_gaps(boxes, structure, physics.contact)
+        ground = structure.part_mask.shape[0]
+        to_ground = (structure.part_a == ground) | (structure.part_b == ground)
+        tolerance = jnp.where(to_ground, verdict.ground_tol, verdict.contact_tol)
+        gaps = jnp.maximum(gaps - tolerance, 0.0) / length
         moved = jnp.where(structure.part_mask[:, None], params - start, 0.0) / length
         return (config.w_moi * result.moi / weight**2 + config.w_hp * result.hover_penalty / length
                 + config.w_gap * jnp.sum(jnp.where(loaded, gaps**2, 0.0)) + config.proximity * jnp.sum(moved**2))
@@ -108,8 +115,10 @@ class _Point(NamedTuple):
     grad: np.ndarray                     # (P, 6)
 
 
-def repair_boxes(boxes: np.ndarray, config: RepairConfig = RepairConfig()) -> RepairResult:
-    """Repair one shape's leaf boxes (P, 12); see the module docstring. float64 throughout."""
+def repair_boxes(boxes: np.ndarray, config: RepairConfig = RepairConfig(),
+                 labels: Sequence[str] = ()) -> RepairResult:
+    """Repair one shape's leaf boxes (P, 12); see the module docstring. float64 throughout.
+    ``labels`` (P,) are kept in the before / after scores (for rendering)."""
     jax.config.update("jax_enable_x64", True)
     boxes = np.asarray(boxes, np.float64).reshape(-1, 12)
     n_parts = len(boxes)
@@ -134,7 +143,7 @@ def repair_boxes(boxes: np.ndarray, config: RepairConfig = RepairConfig()) -> Re
 
     def verdict(params: np.ndarray) -> ShapeScore:
         leaves = np.concatenate([params[:n_parts], boxes[:, 6:]], axis=1)
-        return score_shapes([leaves], config.physics)[0]
+        return score_shapes([leaves], config.physics, labels_list=[list(labels)] if labels else None)[0]
 
     before = verdict(start)
     point, score, step, iterations = evaluate(start), before, config.step * length, 0

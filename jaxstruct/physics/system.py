@@ -156,7 +156,7 @@ def _along_normal(centers, half, axes, s: ContactStructure):
 def vertex_gaps(boxes: jnp.ndarray, structure: ContactStructure, config: ContactConfig = ContactConfig()) -> jnp.ndarray:
     """(V,) the gap between each vertex's two boxes along its interface normal: 0 where they
     touch or overlap, 0 at padding. The ground's height is held (no gradient reaches it), so a
-    gap to the ground closes by moving the part, not the ground."""
+    gap to the ground closes by moving the part, not the ground. ``config`` places the ground."""
     centers, half, axes = with_ground(boxes, structure.part_mask, config)
     centers = centers.at[-1].set(jax.lax.stop_gradient(centers[-1]))
     _, (lo_o, hi_o), (lo_x, hi_x) = _along_normal(centers, half, axes, structure)

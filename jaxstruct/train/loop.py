@@ -72,7 +72,9 @@ class Position(NamedTuple):
 def schedule_settings(config: RunConfig, total_steps: int) -> tuple:
     """The arguments of ``step.learning_rate_schedule`` for a run of ``total_steps`` updates."""
     t = config.train
-    return (t.lr, t.lr_decay_every, t.lr_decay_by, t.lr_schedule, int(total_steps), t.lr_final_fraction)
+    # StepLR does not depend on the run's length: runs of any length share one compiled step
+    total = int(total_steps) if t.lr_schedule == "cosine" else 0
+    return (t.lr, t.lr_decay_every, t.lr_decay_by, t.lr_schedule, total, t.lr_final_fraction)
 
 
 def planned_steps(config: RunConfig, train: Prepared) -> int:

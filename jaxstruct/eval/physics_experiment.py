@@ -1,0 +1,170 @@
+"""The paper's experiment (Koch et al. 2021, Figures 8-11): a baseline and a physics-trained model,
+the same seed, data and epochs; the same latents sampled from each (as many as the test shapes);
+both scored with MOI and Hover Penalty, reconstruction and generation metrics.
+
+    run_experiment(config, out_dir) -> report dict
+
+writes ``out_dir/{baseline,physics}/`` (each a run directory with ``samples/``),
+``report.json``, ``report.md`` and the figures it links (``*.png``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Sequence
+
+import numpy as np
+
+MODELS = ("baseline", "physics")
+REPORT_KEYS = ("hovering_samples", "n_samples", "median_moi", "mean_moi", "mean_hover_penalty",
+               "recon_chamfer", "coverage", "mmd", "train_seconds")
+WORST_SHOWN = 4
+
+
+def model_configs(config):
+    """``{"baseline": physics off, "physics": physics on}``: the config with only
+    ``physics.enabled`` changed (a physics config's weights, or the defaults 1.0, 1.0)."""
+    off = dataclasses.replace(config, physics=dataclasses.replace(config.physics, enabled=False))
+    on = dataclasses.replace(config, physics=dataclasses.replace(config.physics, enabled=True))
+    return {"baseline": off, "physics": on}
+
+
+def sample_physics(samples) -> dict:
+    """MOI and Hover Penalty of each sample (float64 physics), as lists, and the summary numbers."""
+    from jaxstruct import api
+
+    scores = api.physics(list(samples))
+    moi = np.array([s.moi for s in scores])
+    hover = np.array([s.hover_penalty for s in scores])
+    hovering = np.array([not s.grounded.all() for s in scores])
+    return {"moi": moi.tolist(), "hover_penalty": hover.tolist(), "hovering": hovering.tolist(),
+            "hovering_samples": int(hovering.sum()), "n_samples": len(scores),
+            "median_moi": float(np.median(moi)), "mean_moi": float(np.mean(moi)),
+            "mean_hover_penalty": float(np.mean(hover))}
+
+
+def score_model(run_dir: str, n_samples: int | None, seed: int, split: str | None = None) -> dict:
+    """Samples (written to ``run_dir/samples``), their physics, reconstruction and generation
+    scores on the run's test split. ``n_samples`` None: as many as the test shapes."""
+    from jaxstruct import api
+    from jaxstruct.cli.sample import write_shapes
+    from jaxstruct.eval.metrics import generation_scores, mean_scores, reconstruction_scores
+    from jaxstruct.train import input_pipeline as pipeline
+
+    model = api.load_model(run_dir)
+    data_dir = pipeline.prepare_data_dir(model.config.data, model.run_dir)
+    _, tests = pipeline.load_split_trees(data_dir, split or model.config.data.test_split)
+    n = len(tests) if n_samples is None else n_samples
+    samples = model.sample(n, seed=seed)
+    write_shapes(os.path.join(run_dir, "samples"), [f"object-{i:04d}.json" for i in range(n)], samples)
+    recon = mean_scores(reconstruction_scores(tests, model.reconstruct(tests)))
+    gen = generation_scores(samples, tests)
+    with open(os.path.join(run_dir, "summary.json"), encoding="utf-8") as f:
+        train_seconds = float(json.load(f)["wall_s"])
+    return {**sample_physics(samples), "recon_chamfer": recon["chamfer"], "coverage": gen["coverage"],
+            "mmd": gen["mmd"], "train_seconds": train_seconds, "n_test": len(tests),
+            "sample_prior": model.config.sample.prior, "steps": model.step}
+
+
+def physics_curves(run_dir: str) -> dict:
+    """``{"step": [...], "moi": [...], "hover_penalty": [...]}``: the train rows' batch means."""
+    import csv
+
+    rows = []
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        for row in csv.DictReader(f):
+            if row["split"] == "train" and row.get("moi"):
+                rows.append(row)
+    return {"step": [int(r["step"]) for r in rows], "moi": [float(r["moi"]) for r in rows],
+            "hover_penalty": [float(r["hover_penalty"]) for r in rows]}
+
+
+def run_experiment(config, out_dir: str, n_samples: int | None = None, seed: int = 0, train=None) -> dict:
+    """Train (or resume) both models under ``out_dir`` and write the report; returns report.json's
+    content. ``train``: the training function (``jaxstruct.train.loop.train``)."""
+    if train is None:
+        from jaxstruct.train.loop import train
+    os.makedirs(out_dir, exist_ok=True)
+    report = {"config": config.path, "seed": seed, "models": {}}
+    for name, model_config in model_configs(config).items():
+        run_dir = os.path.join(out_dir, name)
+        train(model_config, run_dir, resume=os.path.isfile(os.path.join(run_dir, "summary.json")))
+        report["models"][name] = score_model(run_dir, n_samples, seed)
+    report["physics_curves"] = physics_curves(os.path.join(out_dir, "physics"))
+    figures = write_figures(out_dir, report)
+    summary = {name: {k: m[k] for k in REPORT_KEYS} for name, m in report["models"].items()}
+    with open(os.path.join(out_dir, "report.json"), "w", encoding="utf-8") as f:
+        json.dump({**summary, "details": report}, f, indent=1)
+    with open(os.path.join(out_dir, "report.md"), "w", encoding="utf-8") as f:
+        f.write(report_markdown(summary, report, figures))
+    return {**summary, "details": report}
+
+
+def write_figures(out_dir: str, report: dict) -> dict:
+    """The histograms (Figure 9), the worst samples (10-11) and the physics losses (8) as PNGs."""
+    from matplotlib.figure import Figure
+
+    from jaxstruct.io import load_shape
+    from jaxstruct.render import render_grid
+
+    models = report["models"]
+    fig = Figure(figsize=(9, 3.4), dpi=100)
+    for k, (key, title) in enumerate((("moi", "MOI (log10, 0 at -20)"), ("hover_penalty", "Hover Penalty"))):
+        ax = fig.add_subplot(1, 2, k + 1)
+        values = {n: np.asarray(m[key]) for n, m in models.items()}
+        if key == "moi":
+            values = {n: np.log10(np.maximum(v, 1e-20)) for n, v in values.items()}
+        bins = np.histogram_bin_edges(np.concatenate(list(values.values())), bins=20)
+        for name, v in values.items():
+            ax.hist(v, bins=bins, alpha=0.55, label=name)
+        ax.set_title(title, fontsize=9)
+        ax.set_ylabel("samples")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths = {"histograms": "histograms.png"}
+    fig.savefig(os.path.join(out_dir, paths["histograms"]))
+
+    rows, titles = [], []
+    for name, m in models.items():
+        worst = np.argsort(-np.asarray(m["moi"]) - np.asarray(m["hover_penalty"]))[:WORST_SHOWN]
+        rows.append([load_shape(os.path.join(out_dir, name, "samples", f"object-{i:04d}.json")) for i in worst])
+        titles.append(name)
+    render_grid(os.path.join(out_dir, "worst_samples.png"), rows, row_titles=titles,
+                column_titles=[f"worst {k + 1}" for k in range(WORST_SHOWN)])
+    paths["worst"] = "worst_samples.png"
+
+    curves = report["physics_curves"]
+    if curves["step"]:
+        fig = Figure(figsize=(6, 3.2), dpi=100)
+        ax = fig.add_subplot(1, 1, 1)
+        ax.semilogy(curves["step"], np.maximum(curves["moi"], 1e-20), label="MOI (batch mean)")
+        ax.semilogy(curves["step"], np.maximum(curves["hover_penalty"], 1e-20), label="Hover Penalty")
+        ax.set_xlabel("step")
+        ax.legend(fontsize=8)
+        ax.set_title("physics model: physics losses over training", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(os.path.join(out_dir, "physics_losses.png"))
+        paths["losses"] = "physics_losses.png"
+    return paths
+
+
+def _cell(value) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def report_markdown(summary: dict, report: dict, figures: dict) -> str:
+    names: Sequence[str] = list(summary)
+    lines = ["# Physics experiment: baseline vs MOI + Hover Penalty in the loss", "",
+             f"Config `{report['config']}`, sample seed {report['seed']}; samples: as many as the "
+             f"{report['models'][names[0]]['n_test']} test shapes, from each model's "
+             f"`sample.prior` ({', '.join(report['models'][n]['sample_prior'] for n in names)}).", "",
+             "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for key in REPORT_KEYS:
+        lines.append(f"| {key} | " + " | ".join(_cell(summary[n][key]) for n in names) + " |")
+    lines += ["", f"![MOI and Hover Penalty histograms]({figures['histograms']})", "",
+              f"![The worst samples of each model]({figures['worst']})", ""]
+    if "losses" in figures:
+        lines += [f"![Physics losses over training]({figures['losses']})", ""]
+    return "\n".join(lines)
