@@ -40,6 +40,19 @@ __all__ = ["Model", "ShapeLike", "leaf_boxes", "load_config", "load_model", "loa
            "render", "repair", "save_shape", "to_trimesh", "train"]
 
 
+def use_compile_cache() -> None:
+    """JAX's persistent compilation cache, as the CLI commands use it (``jaxstruct.compile_cache``:
+    ``$JAXSTRUCT_CACHE_DIR``, else ``~/.cache/jaxstruct/jax``), so that a notebook's second run
+    loads its compiled programs; the API's compiling functions call it first. Left alone where
+    JAX's cache directory is already set, and off under ``JAXSTRUCT_NO_COMPILE_CACHE=1``."""
+    import jax
+
+    from jaxstruct.compile_cache import enable_compile_cache
+
+    if jax.config.jax_compilation_cache_dir is None:
+        enable_compile_cache()
+
+
 def as_shape(shape: ShapeLike) -> Node:
     """A ``Node`` as given, or loaded from a StructureNet JSON path."""
     return shape if isinstance(shape, Node) else load_shape(shape)
@@ -73,6 +86,7 @@ def physics(shapes_or_boxes, grad: bool = False, config: PhysicsConfig | None = 
     from jaxstruct.physics.moi import PhysicsConfig
     from jaxstruct.physics.pipeline import score_shapes
 
+    use_compile_cache()
     jax.config.update("jax_enable_x64", True)
     if isinstance(shapes_or_boxes, np.ndarray) or not isinstance(shapes_or_boxes, (list, tuple)):
         shapes_or_boxes = [shapes_or_boxes]
@@ -102,6 +116,7 @@ def repair(shape_or_boxes, config: RepairConfig | None = None) -> RepairResult:
     from jaxstruct.physics.repair import RepairConfig, repair_boxes
     from jaxstruct.shape import replace_leaf_boxes
 
+    use_compile_cache()
     config = config or RepairConfig()
     if isinstance(shape_or_boxes, (Node, str, os.PathLike)):
         shape = as_shape(shape_or_boxes)
@@ -237,6 +252,7 @@ def load_model(run_dir: str | os.PathLike) -> Model:
     """The newest checkpoint of a run directory (or a given checkpoint directory)."""
     from jaxstruct.train.inference import load_trained
 
+    use_compile_cache()
     return Model(load_trained(os.fspath(run_dir)))
 
 
@@ -287,5 +303,6 @@ def train(config_or_path, out: str | os.PathLike, resume: bool = False, **overri
             config = config_from_dict(config_to_dict(config), "<config>", _override_strings(overrides))
     else:
         config = load_config(config_or_path, **overrides)
+    use_compile_cache()
     return run_training(config, os.fspath(out), resume=resume)
 

@@ -48,6 +48,12 @@ assert main(["moi", {EXAMPLE!r}, "--json"]) == 0
 """
 
 
+_API_PHYSICS = f"""
+import jaxstruct as js
+js.physics([{EXAMPLE!r}], grad=True)
+"""
+
+
 def _run_child(code: str, cache_dir) -> tuple[str, dict]:
     env = dict(os.environ, JAXSTRUCT_CACHE_DIR=str(cache_dir))
     env.pop(cc.ENV_OFF, None)
@@ -75,7 +81,7 @@ def restore_jax_cache_config():
     jax_cache.reset_cache()
 
 
-@pytest.mark.parametrize("code", [_JIT_SMALL_FUNCTION, _CLI_MOI], ids=["jit", "cli_moi"])
+@pytest.mark.parametrize("code", [_JIT_SMALL_FUNCTION, _CLI_MOI, _API_PHYSICS], ids=["jit", "cli_moi", "api_physics"])
 def test_a_second_process_loads_every_compile_from_the_cache(tmp_path, code):
     cache_dir = tmp_path / "cache"
     out, first = _run_child(code, cache_dir)
@@ -142,3 +148,16 @@ def test_the_cli_turns_the_cache_on_before_the_command_unless_told_not_to(monkey
     monkeypatch.setenv(cc.ENV_OFF, "1")
     assert main(["moi", EXAMPLE]) == 0
     assert seen == [str(tmp_path), None, str(tmp_path), None, None]
+
+
+def test_the_api_turns_the_cache_on_unless_jax_already_has_one(monkeypatch, tmp_path, restore_jax_cache_config):
+    from jaxstruct.api import use_compile_cache
+
+    monkeypatch.delenv(cc.ENV_OFF, raising=False)
+    monkeypatch.setenv(cc.ENV_DIR, str(tmp_path / "ours"))
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "theirs"))
+    use_compile_cache()
+    assert jax.config.jax_compilation_cache_dir == str(tmp_path / "theirs")
+    cc.disable_compile_cache()
+    use_compile_cache()
+    assert jax.config.jax_compilation_cache_dir == str(tmp_path / "ours")
