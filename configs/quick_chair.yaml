@@ -14,9 +14,10 @@ data:
   bucket_sizes: [26]         # one compiled step
 
 model:
-  # Ours, not StructureNet's (README): He init, a narrow initial posterior and the KL warm-up
-  # below. StructureNet's: model.encoder_init=torch model.decoder_init=torch
-  # model.posterior_logvar_init=null train.kl_warmup_steps=0
+  # Ours, not StructureNet's (README): He init, a narrow initial posterior, the KL warm-up, twice
+  # the learning rate and the fitted sampling prior below. StructureNet's: model.encoder_init=torch
+  # model.decoder_init=torch model.posterior_logvar_init=null train.kl_warmup_steps=0
+  # train.lr=1e-3 sample.prior=standard
   encoder_init: he
   decoder_init: he
   posterior_logvar_init: -6.0   # sigma = 0.05 at the start
@@ -29,7 +30,11 @@ model:
 
 train:
   epochs: 76
+  lr: 2.0e-3                 # StructureNet: 1e-3; twice that learns more in this budget (README)
   kl_warmup_steps: 500
   batch_size: 32
   checkpoint_every: 500
   log_every: 10
+
+sample:
+  prior: fitted              # the Gaussian of the training posteriors' moments, not N(0, I) (README)

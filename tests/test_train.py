@@ -85,15 +85,17 @@ def test_partnet_and_smoke_configs_load():
     assert quick.data.test_split == "test_no_other_less_than_10_parts.txt"
     assert (quick.model.encoder_init, quick.model.decoder_init, quick.train.kl_warmup_steps) == ("he", "he", 500)
     assert (quick.model.posterior_logvar_init, quick.model.feature_size, quick.train.epochs) == (-6.0, 128, 76)
+    assert quick.sample.prior == "fitted" and default_config().sample.prior == "standard" and quick.train.lr == 2e-3
     # one override string away from StructureNet's settings at the same sizes
     sn = load_config(os.path.join(CONFIGS, "quick_chair.yaml"), QUICK_STRUCTURENET_OVERRIDES)
     assert (sn.model.encoder_init, sn.model.decoder_init, sn.model.posterior_logvar_init,
-            sn.train.kl_warmup_steps) == ("torch", "torch", None, 0)
+            sn.train.kl_warmup_steps, sn.sample.prior, sn.train.lr) == ("torch", "torch", None, 0, "standard", 1e-3)
 
 
 # the README's StructureNet-settings run of the quick chairs
 QUICK_STRUCTURENET_OVERRIDES = ["model.encoder_init=torch", "model.decoder_init=torch",
-                                "model.posterior_logvar_init=null", "train.kl_warmup_steps=0"]
+                                "model.posterior_logvar_init=null", "train.kl_warmup_steps=0", "train.lr=1e-3",
+                                "sample.prior=standard"]
 
 
 def test_physics_configs_extend_their_base_and_turn_physics_on():
@@ -444,7 +446,8 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
     the physics term), the same latents sampled from each, the report with its figures."""
     import dataclasses
 
-    from jaxstruct.eval.physics_experiment import REPORT_KEYS, run_experiment
+    from jaxstruct.eval.physics_experiment import REPORT_KEYS, finished_run, model_configs, run_experiment
+    from jaxstruct.train.config import SampleConfig
 
     config = dataclasses.replace(tiny_config, train=dataclasses.replace(tiny_config.train, epochs=1))
     report = run_experiment(config, str(tmp_path / "exp"))
@@ -476,6 +479,14 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
     for figure in ("histograms.png", "worst_samples.png", "physics_losses.png"):
         assert f"]({figure})" in text and (tmp_path / "exp" / figure).stat().st_size > 5000
     assert all(key in text for key in REPORT_KEYS)
+    # a finished run is reused where only keys that do not change training differ
+    configs = model_configs(config)
+    baseline_dir, physics_dir = str(tmp_path / "exp" / "baseline"), str(tmp_path / "exp" / "physics")
+    assert finished_run(baseline_dir, configs["baseline"]) and finished_run(physics_dir, configs["physics"])
+    assert finished_run(baseline_dir, dataclasses.replace(configs["baseline"], sample=SampleConfig(prior="fitted")))
+    assert not finished_run(baseline_dir, dataclasses.replace(configs["baseline"], train=dataclasses.replace(
+        config.train, lr=5e-4)))
+    assert not finished_run(physics_dir, configs["baseline"]) and not finished_run(baseline_dir, configs["physics"])
 
 
 def test_experiment_cli_reports_a_bad_override_in_one_line(capsys):

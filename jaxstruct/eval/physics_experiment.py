@@ -45,9 +45,10 @@ def sample_physics(samples) -> dict:
             "mean_hover_penalty": float(np.mean(hover))}
 
 
-def score_model(run_dir: str, n_samples: int | None, seed: int, split: str | None = None) -> dict:
-    """Samples (written to ``run_dir/samples``), their physics, reconstruction and generation
-    scores on the run's test split. ``n_samples`` None: as many as the test shapes."""
+def score_model(run_dir: str, n_samples: int | None, seed: int, prior: str | None = None) -> dict:
+    """Samples (written to ``run_dir/samples``) drawn with ``seed`` from ``prior`` (None: the
+    run's ``sample.prior``), their physics, reconstruction and generation scores on the run's test
+    split. ``n_samples`` None: as many as the test shapes."""
     from jaxstruct import api
     from jaxstruct.cli.sample import write_shapes
     from jaxstruct.eval.metrics import generation_scores, mean_scores, reconstruction_scores
@@ -55,9 +56,10 @@ def score_model(run_dir: str, n_samples: int | None, seed: int, split: str | Non
 
     model = api.load_model(run_dir)
     data_dir = pipeline.prepare_data_dir(model.config.data, model.run_dir)
-    _, tests = pipeline.load_split_trees(data_dir, split or model.config.data.test_split)
+    _, tests = pipeline.load_split_trees(data_dir, model.config.data.test_split)
     n = len(tests) if n_samples is None else n_samples
-    samples = model.sample(n, seed=seed)
+    prior = prior or model.config.sample.prior
+    samples = model.sample(n, seed=seed, prior=prior)
     write_shapes(os.path.join(run_dir, "samples"), [f"object-{i:04d}.json" for i in range(n)], samples)
     recon = mean_scores(reconstruction_scores(tests, model.reconstruct(tests)))
     gen = generation_scores(samples, tests)
@@ -65,7 +67,7 @@ def score_model(run_dir: str, n_samples: int | None, seed: int, split: str | Non
         train_seconds = float(json.load(f)["wall_s"])
     return {**sample_physics(samples), "recon_chamfer": recon["chamfer"], "coverage": gen["coverage"],
             "mmd": gen["mmd"], "train_seconds": train_seconds, "n_test": len(tests),
-            "sample_prior": model.config.sample.prior, "steps": model.step}
+            "sample_prior": prior, "steps": model.step}
 
 
 def physics_curves(run_dir: str) -> dict:
@@ -81,6 +83,20 @@ def physics_curves(run_dir: str) -> dict:
             "hover_penalty": [float(r["hover_penalty"]) for r in rows]}
 
 
+def finished_run(run_dir: str, config) -> bool:
+    """``run_dir`` holds a run of ``config`` (up to keys that do not change training) that has
+    trained all its epochs: the experiment reuses it (and its summary's training time)."""
+    from jaxstruct.train.config import load_config, training_differences
+
+    try:
+        with open(os.path.join(run_dir, "summary.json"), encoding="utf-8") as f:
+            summary = json.load(f)
+        saved = load_config(os.path.join(run_dir, "config.yaml"))
+    except (OSError, ValueError):
+        return False
+    return not training_differences(saved, config) and summary.get("epochs_completed", 0) >= config.train.epochs
+
+
 def run_experiment(config, out_dir: str, n_samples: int | None = None, seed: int = 0, train=None) -> dict:
     """Train (or resume) both models under ``out_dir`` and write the report; returns report.json's
     content. ``train``: the training function (``jaxstruct.train.loop.train``)."""
@@ -90,8 +106,9 @@ def run_experiment(config, out_dir: str, n_samples: int | None = None, seed: int
     report = {"config": config.path, "seed": seed, "models": {}}
     for name, model_config in model_configs(config).items():
         run_dir = os.path.join(out_dir, name)
-        train(model_config, run_dir, resume=os.path.isfile(os.path.join(run_dir, "summary.json")))
-        report["models"][name] = score_model(run_dir, n_samples, seed)
+        if not finished_run(run_dir, model_config):
+            train(model_config, run_dir, resume=os.path.exists(os.path.join(run_dir, "config.yaml")))
+        report["models"][name] = score_model(run_dir, n_samples, seed, prior=config.sample.prior)
     report["physics_curves"] = physics_curves(os.path.join(out_dir, "physics"))
     figures = write_figures(out_dir, report)
     summary = {name: {k: m[k] for k in REPORT_KEYS} for name, m in report["models"].items()}

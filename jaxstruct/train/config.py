@@ -381,6 +381,15 @@ def config_differences(a: RunConfig, b: RunConfig) -> list[str]:
     return [f"{s}.{k}" for s in SECTIONS for k in da[s] if da[s][k] != db[s].get(k)]
 
 
+def training_differences(a: RunConfig, b: RunConfig) -> list[str]:
+    """The keys of ``config_differences`` that change what a run trains: not the
+    ``RESUMABLE_KEYS``, not ``sample.*`` (how a trained model is sampled), and not ``physics.*``
+    where physics is off in both."""
+    physics_off = not a.physics.enabled and not b.physics.enabled
+    return [k for k in config_differences(a, b) if k not in RESUMABLE_KEYS and not k.startswith("sample.")
+            and not (physics_off and k.startswith("physics."))]
+
+
 def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
     from jaxstruct.model.config import INIT_SCHEMES

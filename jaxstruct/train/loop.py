@@ -37,7 +37,7 @@ from jaxstruct.train import checkpoint as ckpt
 from jaxstruct.train import input_pipeline as pipeline
 from jaxstruct.train.input_pipeline import Prepared, assemble_batch, base_spec, encode_split
 from jaxstruct.train import sharding
-from jaxstruct.train.config import (RESUMABLE_KEYS, RunConfig, config_differences, config_to_dict,
+from jaxstruct.train.config import (RunConfig, config_to_dict, training_differences,
                                     load_config, save_config)
 
 CONFIG_FILE = "config.yaml"
@@ -351,7 +351,7 @@ def _check_run_dir(config: RunConfig, run_dir: str, resume: bool) -> str | None:
             previous = load_config(saved_config)
         except ValueError as e:
             raise TrainError(str(e)) from None
-        changed = [k for k in config_differences(previous, config) if k not in RESUMABLE_KEYS]
+        changed = training_differences(previous, config)
         if changed:
             raise TrainError(f"{run_dir}: the config differs from the run's {CONFIG_FILE} in "
                              f"{', '.join(changed)} (resume with the saved config)")
