@@ -22,9 +22,20 @@ os.environ["JAXSTRUCT_CACHE_DIR"] = os.environ["JAXSTRUCT_TEST_CACHE_DIR"]
 os.environ.pop("JAXSTRUCT_NO_COMPILE_CACHE", None)
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 from jaxstruct.compile_cache import enable_compile_cache  # noqa: E402
 
 enable_compile_cache()
+
+
+@pytest.fixture(scope="session")
+def tiny_experiment(tmp_path_factory):
+    """The tiny physics experiment (``tiny_runs.shared_experiment``), in this session's temporary
+    directory: under xdist the one the workers' directories share."""
+    from tiny_runs import shared_experiment
+
+    base = tmp_path_factory.getbasetemp()
+    return shared_experiment(str(base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base))

@@ -7,7 +7,8 @@ from nbclient import NotebookClient
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NOTEBOOKS = sorted(f for f in os.listdir(os.path.join(REPO, "notebooks")) if f.endswith(".ipynb"))
-FIGURES = {"01_physics_walkthrough.ipynb": 5, "02_train_and_sample.ipynb": 4, "04_gradient_sanity.ipynb": 1}
+FIGURES = {"01_physics_walkthrough.ipynb": 5, "02_train_and_sample.ipynb": 4, "03_physics_vs_baseline.ipynb": 3,
+           "04_gradient_sanity.ipynb": 1}
 
 
 def test_the_notebooks_are_the_documented_ones_and_stored_without_outputs():
@@ -24,8 +25,10 @@ def test_the_notebooks_are_the_documented_ones_and_stored_without_outputs():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NOTEBOOKS)
-def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch):
+def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch, request):
     monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_SMALL", "1")
+    if name.startswith("03"):  # it reads the experiment the tests share (tests/tiny_runs.py)
+        monkeypatch.setenv("JAXSTRUCT_EXPERIMENT_DIR", request.getfixturevalue("tiny_experiment")[0])
     monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_OUT", str(tmp_path))
     nb = nbformat.read(os.path.join(REPO, "notebooks", name), as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": REPO}}).execute()

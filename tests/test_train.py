@@ -22,11 +22,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(REPO, "configs")
 EXAMPLE = os.path.join(REPO, "tests", "data", "partnet_chair_example.json")
 
-# A training run small enough for tests: tiny chairs, a tiny model, 2 epochs of 4 batches.
-TINY = ["data.n=48", "data.n_parts=5", "data.bucket_sizes=[16]",
-        "model.feature_size=8", "model.hidden_size=8", "model.decode_max_nodes=16", "model.decode_level_width=4",
-        "train.epochs=2", "train.batch_size=8", "train.checkpoint_every=3", "train.log_every=2",
-        "train.progress=false", "train.tensorboard=false"]
+from tiny_runs import tiny_config as make_tiny_config  # noqa: E402
 
 
 def _one_line_error(capsys) -> str:
@@ -386,8 +382,7 @@ EXPECTED_COLUMNS = ["split", "epoch", "step", "lr", "wall_s", "adj", "anchor", "
 
 @pytest.fixture(scope="module")
 def tiny_config(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("data_cache")
-    return load_config(os.path.join(CONFIGS, "smoke.yaml"), TINY + [f"data.dir={cache}"])
+    return make_tiny_config(str(tmp_path_factory.mktemp("data_cache")))
 
 
 @pytest.fixture(scope="module")
@@ -440,18 +435,17 @@ def test_metrics_csv_columns_and_rows(reference_run, tiny_config):
 
 
 @pytest.mark.slow
-def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(tiny_config, tmp_path):
-    """``run_experiment``: the baseline and the physics model (MOI + HP in the loss on every shape:
-    metrics.csv gains their columns, train and val, and the total is StructureNet's terms plus
-    the physics term), the same latents sampled from each, the report with its figures."""
+def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(tiny_experiment):
+    """``run_experiment`` (the tiny one the tests share): the baseline and the physics model (MOI +
+    HP in the loss on every shape: metrics.csv gains their columns, train and val, and the total is
+    StructureNet's terms plus the physics term), samples from each, the report with its figures."""
     import dataclasses
 
-    from jaxstruct.eval.physics_experiment import REPORT_KEYS, finished_run, model_configs, run_experiment
+    from jaxstruct.eval.physics_experiment import REPORT_KEYS, finished_run, model_configs
     from jaxstruct.train.config import SampleConfig
 
-    config = dataclasses.replace(tiny_config, train=dataclasses.replace(tiny_config.train, epochs=1))
-    report = run_experiment(config, str(tmp_path / "exp"))
-    rows = _csv_rows(str(tmp_path / "exp" / "physics"), drop=())
+    out, config, saved = tiny_experiment
+    rows = _csv_rows(os.path.join(out, "physics"), drop=())
     assert set(EXPECTED_COLUMNS) | {"moi", "hover_penalty", "physics", "physics_left_out"} == set(rows[0])
     for row in rows:
         moi, hover, physics = float(row["moi"]), float(row["hover_penalty"]), float(row["physics"])
@@ -460,28 +454,27 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
         assert float(row["total"]) == pytest.approx(parts, rel=1e-5)
     assert {r["split"] for r in rows} == {"train", "val"}
     assert max(float(r["physics"]) for r in rows) > 0  # the random network's chairs do not stand
-    assert set(EXPECTED_COLUMNS) == set(_csv_rows(str(tmp_path / "exp" / "baseline"), drop=())[0])
+    assert set(EXPECTED_COLUMNS) == set(_csv_rows(os.path.join(out, "baseline"), drop=())[0])
 
-    with open(tmp_path / "exp" / "report.json") as f:
-        saved = json.load(f)
-    data_dir = pipeline.prepare_data_dir(config.data, str(tmp_path / "exp" / "baseline"))
+    data_dir = pipeline.prepare_data_dir(config.data, os.path.join(out, "baseline"))
     n_test = len(pipeline.load_split_trees(data_dir, config.data.test_split)[1])
     for name in ("baseline", "physics"):
-        assert set(REPORT_KEYS) <= set(saved[name]) and saved[name] == {k: report[name][k] for k in REPORT_KEYS}
-        assert saved[name]["n_samples"] == n_test
-        assert sorted(os.listdir(tmp_path / "exp" / name / "samples")) == [f"object-{i:04d}.json" for i in range(n_test)]
         details = saved["details"]["models"][name]
+        assert saved[name] == {k: details[k] for k in REPORT_KEYS}
+        assert saved[name]["n_samples"] == n_test
+        assert sorted(os.listdir(os.path.join(out, name, "samples"))) == [f"object-{i:04d}.json" for i in range(n_test)]
         assert 0 <= saved[name]["hovering_samples"] == sum(details["hovering"]) <= n_test
         assert saved[name]["median_moi"] == pytest.approx(float(np.median(details["moi"])))
         assert 0 < saved[name]["coverage"] <= 1 and saved[name]["recon_chamfer"] > 0 and saved[name]["train_seconds"] > 0
     assert saved["details"]["physics_curves"]["step"] == [int(r["step"]) for r in rows if r["split"] == "train"]
-    text = (tmp_path / "exp" / "report.md").read_text()
+    with open(os.path.join(out, "report.md"), encoding="utf-8") as f:
+        text = f.read()
     for figure in ("histograms.png", "worst_samples.png", "physics_losses.png"):
-        assert f"]({figure})" in text and (tmp_path / "exp" / figure).stat().st_size > 5000
+        assert f"]({figure})" in text and os.path.getsize(os.path.join(out, figure)) > 5000
     assert all(key in text for key in REPORT_KEYS)
     # a finished run is reused where only keys that do not change training differ
     configs = model_configs(config)
-    baseline_dir, physics_dir = str(tmp_path / "exp" / "baseline"), str(tmp_path / "exp" / "physics")
+    baseline_dir, physics_dir = os.path.join(out, "baseline"), os.path.join(out, "physics")
     assert finished_run(baseline_dir, configs["baseline"]) and finished_run(physics_dir, configs["physics"])
     assert finished_run(baseline_dir, dataclasses.replace(configs["baseline"], sample=SampleConfig(prior="fitted")))
     assert not finished_run(baseline_dir, dataclasses.replace(configs["baseline"], train=dataclasses.replace(

@@ -1,0 +1,42 @@
+"""Settings of the tests' training runs, and the one tiny physics experiment they share."""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import os
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMOKE = os.path.join(REPO, "configs", "smoke.yaml")
+
+# A training run small enough for tests: tiny chairs, a tiny model, 2 epochs of 4 batches.
+TINY = ["data.n=48", "data.n_parts=5", "data.bucket_sizes=[16]",
+        "model.feature_size=8", "model.hidden_size=8", "model.decode_max_nodes=16", "model.decode_level_width=4",
+        "train.epochs=2", "train.batch_size=8", "train.checkpoint_every=3", "train.log_every=2",
+        "train.progress=false", "train.tensorboard=false"]
+
+
+def tiny_config(data_cache: str):
+    from jaxstruct.train.config import load_config
+
+    return load_config(SMOKE, TINY + [f"data.dir={data_cache}"])
+
+
+def shared_experiment(root) -> tuple[str, object, dict]:
+    """``(out_dir, config, report)`` of the tiny physics experiment (one epoch a model) under
+    ``root``, run once for every test process that asks (a file lock: xdist workers share it)."""
+    import json
+
+    from jaxstruct.eval.physics_experiment import run_experiment
+
+    out = os.path.join(root, "tiny_experiment")
+    config = tiny_config(os.path.join(root, "tiny_experiment_data"))
+    config = dataclasses.replace(config, train=dataclasses.replace(config.train, epochs=1))
+    with open(os.path.join(root, "tiny_experiment.lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        report_path = os.path.join(out, "report.json")
+        if not os.path.isfile(report_path):
+            run_experiment(config, out)
+        with open(report_path, encoding="utf-8") as f:
+            report = json.load(f)
+    return out, config, report
