@@ -22,7 +22,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(REPO, "configs")
 EXAMPLE = os.path.join(REPO, "tests", "data", "partnet_chair_example.json")
 
-from tiny_runs import tiny_config as make_tiny_config  # noqa: E402
+from tiny_runs import metrics_rows, tiny_config as make_tiny_config  # noqa: E402
 
 
 def _one_line_error(capsys) -> str:
@@ -398,11 +398,6 @@ def _final_state(run_dir):
     return ckpt.load_pytree(ckpt.latest_checkpoint(run_dir))[0]
 
 
-def _csv_rows(run_dir, drop=("wall_s",)):
-    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
-        return [{k: v for k, v in row.items() if k not in drop} for row in csv.DictReader(f)]
-
-
 def test_training_run_writes_config_checkpoints_and_summary(reference_run, tiny_config):
     run_dir, summary = reference_run
     assert load_config(os.path.join(run_dir, "config.yaml")) == tiny_config
@@ -423,7 +418,7 @@ def test_metrics_csv_columns_and_rows(reference_run, tiny_config):
     with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
         header = next(csv.reader(f))
     assert header == EXPECTED_COLUMNS
-    rows = _csv_rows(run_dir, drop=())
+    rows = metrics_rows(run_dir, drop=())
     train_rows = [r for r in rows if r["split"] == "train"]
     val_rows = [r for r in rows if r["split"] == "val"]
     assert [int(r["step"]) for r in train_rows] == [2, 4, 6, 8, 10]
@@ -445,7 +440,7 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
     from jaxstruct.train.config import SampleConfig
 
     out, config, saved = tiny_experiment
-    rows = _csv_rows(os.path.join(out, "physics"), drop=())
+    rows = metrics_rows(os.path.join(out, "physics"), drop=())
     assert set(EXPECTED_COLUMNS) | {"moi", "hover_penalty", "physics", "physics_left_out"} == set(rows[0])
     for row in rows:
         moi, hover, physics = float(row["moi"]), float(row["hover_penalty"]), float(row["physics"])
@@ -454,7 +449,7 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
         assert float(row["total"]) == pytest.approx(parts, rel=1e-5)
     assert {r["split"] for r in rows} == {"train", "val"}
     assert max(float(r["physics"]) for r in rows) > 0  # the random network's chairs do not stand
-    assert set(EXPECTED_COLUMNS) == set(_csv_rows(os.path.join(out, "baseline"), drop=())[0])
+    assert set(EXPECTED_COLUMNS) == set(metrics_rows(os.path.join(out, "baseline"), drop=())[0])
 
     data_dir = pipeline.prepare_data_dir(config.data, os.path.join(out, "baseline"))
     n_test = len(pipeline.load_split_trees(data_dir, config.data.test_split)[1])
@@ -504,7 +499,7 @@ def test_resume_after_a_kill_is_bit_exact(reference_run, tiny_config, tmp_path):
     summary = train(tiny_config, run_dir, resume=True)
     assert summary["resumed_from_step"] == 3 and summary["steps"] == 10
     assert _leaves_equal(_final_state(run_dir), _final_state(reference_run[0]))
-    assert _csv_rows(run_dir) == _csv_rows(reference_run[0])
+    assert metrics_rows(run_dir) == metrics_rows(reference_run[0])
 
 
 def test_resume_after_sigint_is_bit_exact(reference_run, tiny_config, tmp_path):
@@ -520,10 +515,10 @@ def test_resume_after_sigint_is_bit_exact(reference_run, tiny_config, tmp_path):
     assert ckpt.latest_checkpoint(run_dir).endswith("step_00000007")
     train(tiny_config, run_dir, resume=True)
     assert _leaves_equal(_final_state(run_dir), _final_state(reference_run[0]))
-    assert _csv_rows(run_dir) == _csv_rows(reference_run[0])
+    assert metrics_rows(run_dir) == metrics_rows(reference_run[0])
     # resuming a finished run changes nothing
     again = train(tiny_config, run_dir, resume=True)
-    assert again["steps"] == 10 and again["final_val"]["total"] == pytest.approx(float(_csv_rows(run_dir)[-1]["total"]))
+    assert again["steps"] == 10 and again["final_val"]["total"] == pytest.approx(float(metrics_rows(run_dir)[-1]["total"]))
     assert _leaves_equal(_final_state(run_dir), _final_state(reference_run[0]))
 
 
@@ -561,7 +556,7 @@ def test_nan_updates_are_skipped_and_counted(tiny_config, reference_run, tmp_pat
     config = replace(tiny_config, train=replace(tiny_config.train, max_steps=4))
     summary = loop.train(config, str(tmp_path / "nan"))
     assert summary["skipped_updates"] == 1 and summary["steps"] == 4
-    rows = _csv_rows(str(tmp_path / "nan"))
+    rows = metrics_rows(str(tmp_path / "nan"))
     assert [r["skipped_updates"] for r in rows if r["split"] == "train"] == ["1", "1"]
     assert all(np.isfinite(float(r["total"])) for r in rows if r["split"] == "val")
 
@@ -752,61 +747,3 @@ def test_cli_eval_gen_reports_a_broken_sample(tmp_path, capsys):
     (tmp_path / "s" / "object-0000.json").write_text("{not json")
     assert _cli(["eval", "gen", "--samples", str(tmp_path / "s"), "--data", CONFIGS, "--out", str(tmp_path / "g.json")]) == 2
     assert "malformed JSON" in _one_line_error(capsys)
-
-
-# ----------------------------------------------------------------------------- slow end-to-end
-
-@pytest.mark.slow
-def test_demo_trains_the_smoke_config_then_samples_and_scores(tmp_path, capsys):
-    """``jaxstruct demo`` (what ``make demo`` runs): the smoke config trains end to end, the
-    samples are valid hierarchies, and each is scored by the physics core and rendered."""
-    from jaxstruct.io import load_shape
-
-    out = tmp_path / "out"
-    assert _cli(["demo", "--out", str(out), "--samples", "4", "--no-progress"]) == 0
-    printed = capsys.readouterr().out
-    assert "checkpoint" in printed and "mean MOI" in printed
-    rows = _csv_rows(str(out / "run"))
-    train_totals = [float(r["total"]) for r in rows if r["split"] == "train"]
-    assert train_totals[-1] < 0.5 * train_totals[0]
-    with open(out / "run" / "summary.json") as f:
-        run_summary = json.load(f)
-    assert run_summary["epochs_completed"] == load_config(os.path.join(CONFIGS, "smoke.yaml")).train.epochs
-    assert run_summary["skipped_updates"] == 0
-    with open(out / "summary.json") as f:
-        summary = json.load(f)
-    shapes = summary["shapes"]
-    assert [r["name"] for r in shapes] == [f"sample_{i:02d}" for i in range(4)] + ["partnet_example"]
-    for row in shapes:
-        assert os.path.getsize(row["render"]) > 1000
-        assert row["moi"] >= 0 and np.isfinite(row["grad_norm"])
-        assert 0 <= row["hovering_parts"] <= row["parts"]
-    real = shapes[-1]
-    assert real["moi"] < 1e-9 and real["hovering_parts"] == 0 and real["status"] == "successful"  # it stands
-    for i in range(4):
-        load_shape(str(out / "samples" / f"sample_{i:02d}.json"))  # valid hierarchies (validated on load)
-    assert summary["samples"]["n"] == 4
-
-
-@pytest.mark.slow
-def test_bench_train_reports_speed_and_the_recorded_baseline():
-    import time
-
-    from jaxstruct.bench.train import measure
-
-    tick = time.perf_counter()
-    result = measure(batch_size=4, feature_size=8, steps=3, distinct=2)
-    wall_s = time.perf_counter() - tick
-    # the timed phases happen one after another inside the call: together they fit in its wall time
-    assert 0 < result["compile_cold_s"] and 0 < result["step_s"]
-    assert result["compile_cold_s"] + result["compile_warm_s"] + 3 * result["step_s"] < wall_s
-    # warm: a second compile of the step, from the persistent cache the first one wrote
-    assert result["compile_s"] == result["compile_cold_s"] and 0 < result["compile_warm_s"] < result["compile_cold_s"]
-    assert result["steps_per_s"] == pytest.approx(1 / result["step_s"], rel=1e-12)
-    assert result["shapes_per_s"] == pytest.approx(4 / result["step_s"], rel=1e-12)  # batch of 4
-    # the PyTorch figure is the recorded 3.0 shapes/s (StructureNet train_box.py), never re-measured
-    assert result["baseline_shapes_per_s"] == 3.0 and "not measured" in result["baseline"]
-    assert result["speedup"] == pytest.approx(result["shapes_per_s"] / 3.0, rel=1e-12)
-    assert result["meets_target"] == (result["shapes_per_s"] >= 90.0)
-    assert (result["batch_size"], result["timed_steps"], result["distinct_chairs"]) == (4, 3, 2)
-    assert np.isfinite(result["final_loss"])

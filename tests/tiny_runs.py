@@ -40,3 +40,11 @@ def shared_experiment(root) -> tuple[str, object, dict]:
         with open(report_path, encoding="utf-8") as f:
             report = json.load(f)
     return out, config, report
+
+
+def metrics_rows(run_dir: str, drop=("wall_s",)) -> list[dict]:
+    """A run's metrics.csv rows (dicts of strings), without the ``drop`` columns."""
+    import csv
+
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        return [{k: v for k, v in row.items() if k not in drop} for row in csv.DictReader(f)]
