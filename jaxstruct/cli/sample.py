@@ -7,12 +7,14 @@ import os
 
 
 def register(sub) -> None:
+    from jaxstruct.train.config import LATENT_PRIORS
+
     p = sub.add_parser("sample", help="decode random latents into new hierarchies",
                        description="Decode random latents into hierarchies; writes DIR/object-0000.json ...")
     _checkpoint_argument(p)
     p.add_argument("--n", type=int, default=100, help="number of shapes (default 100, as eval_gen_box_vae_chair.sh)")
     p.add_argument("--seed", type=int, default=0, help="seed of the latents (default 0)")
-    p.add_argument("--prior", choices=("standard", "fitted"), default=None,
+    p.add_argument("--prior", choices=LATENT_PRIORS, default=None,
                    help="standard: z ~ N(0, I) (StructureNet's); fitted: the Gaussian fitted to the training "
                         "shapes' posteriors (default: the run's sample.prior)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")

@@ -123,27 +123,28 @@ def repair_boxes(boxes: np.ndarray, config: RepairConfig = RepairConfig(),
     boxes = np.asarray(boxes, np.float64).reshape(-1, 12)
     n_parts = len(boxes)
     bucket_parts = bucket_for(n_parts, 0).n_parts
-    axes = jnp.asarray(pad_boxes(boxes, bucket_parts)[:, 6:])
-    start = pad_boxes(boxes, bucket_parts)[:, :6]
-    weight, length = (float(x) for x in scales(np.prod(boxes[:, 3:6], axis=1), boxes[:, :3], np.ones(n_parts, bool)))
+    padded = pad_boxes(boxes, bucket_parts)
+    axes, start = jnp.asarray(padded[:, 6:]), padded[:, :6]
+    part_weights = np.prod(boxes[:, 3:6], axis=1)
+    weight, length = (float(x) for x in scales(part_weights, boxes[:, :3], np.ones(n_parts, bool)))
     reach_contact = _reach_physics(config).contact
     min_sizes = config.min_size * boxes[:, 3:6]
-    part_weights = np.prod(boxes[:, 3:6], axis=1)
     inverse_mass = np.zeros((bucket_parts, 1))
     inverse_mass[:n_parts, 0] = np.mean(part_weights) / np.maximum(part_weights, 1e-12 * np.max(part_weights))
     fn = _objective(config)
 
+    def leaves(params: np.ndarray) -> np.ndarray:
+        return np.concatenate([params[:n_parts], boxes[:, 6:]], axis=1)
+
     def evaluate(params: np.ndarray) -> _Point:
-        leaves = np.concatenate([params[:n_parts], boxes[:, 6:]], axis=1)
-        interfaces = compute_interfaces(leaves, reach_contact)
+        interfaces = compute_interfaces(leaves(params), reach_contact)
         bucket = bucket_for(n_parts, len(interfaces.vert_iface))
         structure = jax.tree.map(jnp.asarray, pad_structure(interfaces, bucket_parts, bucket.n_verts))
         value, grad = fn(jnp.asarray(params), axes, structure, jnp.asarray(start), weight, length)
         return _Point(params, float(value), np.asarray(grad))
 
     def verdict(params: np.ndarray) -> ShapeScore:
-        leaves = np.concatenate([params[:n_parts], boxes[:, 6:]], axis=1)
-        return score_shapes([leaves], config.physics, labels_list=[list(labels)] if labels else None)[0]
+        return score_shapes([leaves(params)], config.physics, labels_list=[list(labels)] if labels else None)[0]
 
     before = verdict(start)
     point, score, step, iterations = evaluate(start), before, config.step * length, 0
@@ -165,6 +166,6 @@ def repair_boxes(boxes: np.ndarray, config: RepairConfig = RepairConfig(),
             break
         point, step, iterations = trial, min(2 * step, config.step * length), iterations + 1
         score = verdict(point.params)
-    repaired = np.concatenate([point.params[:n_parts], boxes[:, 6:]], axis=1)
+    repaired = leaves(point.params)
     return RepairResult(boxes=repaired, before=before, after=score, feasible=is_feasible(score, config.moi_tol),
                         iterations=iterations, max_displacement=corner_displacement(boxes, repaired))

@@ -80,7 +80,7 @@ def schedule_settings(config: RunConfig, total_steps: int) -> tuple:
 def planned_steps(config: RunConfig, train: Prepared) -> int:
     """Optimizer steps the configured run makes: epochs of ``train``'s batches, capped by max_steps."""
     t = config.train
-    total = sum(math.ceil(len(b.indices) / t.batch_size) for b in train.buckets) * t.epochs
+    total = batches_per_epoch(train, t.batch_size) * t.epochs
     return total if t.max_steps is None else min(total, t.max_steps)
 
 
@@ -446,7 +446,7 @@ class _Run:
         timed = self.time_in_steps > 0
         return {
             "run_dir": self.run_dir, "data_dir": setup.data_dir, "steps": self.step,
-            "epochs_completed": self.position.epoch, "batches_per_epoch": batches_per_epoch(setup, t.batch_size),
+            "epochs_completed": self.position.epoch, "batches_per_epoch": batches_per_epoch(setup.train, t.batch_size),
             "n_train": len(setup.train.trees), "n_val": len(setup.val.trees),
             "buckets": [{"size": b.size, "n_train": len(b.indices)} for b in setup.train.buckets],
             "skipped_updates": self.n_skipped, "resumed_from_step": resumed_step,
@@ -458,8 +458,8 @@ class _Run:
         }
 
 
-def batches_per_epoch(setup: _Setup, batch_size: int) -> int:
-    return sum(math.ceil(len(b.indices) / batch_size) for b in setup.train.buckets)
+def batches_per_epoch(train: Prepared, batch_size: int) -> int:
+    return sum(math.ceil(len(b.indices) / batch_size) for b in train.buckets)
 
 
 def _restore(setup: _Setup, config: RunConfig, checkpoint: str | None):
