@@ -158,7 +158,7 @@ def eval_step(config):
 @pytest.fixture(scope="module")
 def trained(config, batch):
     """A few hundred steps on the three shapes (shared by the overfit, NaN-guard and sampling tests)."""
-    probe = lambda params, b, decoded, key, inputs: (0.0 * jnp.mean(decoded.node_box), {"probe": jnp.mean(decoded.node_box)})  # noqa: E731
+    probe = lambda params, b, fwd, key, inputs: (0.0 * jnp.mean(fwd.decoded.node_box), {"probe": jnp.mean(fwd.decoded.node_box)})  # noqa: E731
     optimizer = make_optimizer(lr=2e-3, weight_decay=0.0)
     step = make_train_step(dataclasses.replace(config, variational=False), optimizer, extra_loss=probe)
     state = init_train_state(jax.random.key(1), config, optimizer)

@@ -58,7 +58,7 @@ KEY = jax.random.key(3)
 
 def _physics_of(config, batch, settings=SETTINGS):
     loss = pl.PhysicsLoss(settings, config)
-    return lambda p: loss(p, batch, vae.forward(p, batch, KEY, config).decoded, KEY)
+    return lambda p: loss(p, batch, vae.forward(p, batch, KEY, config), KEY)
 
 
 @pytest.fixture(scope="module")
@@ -83,12 +83,15 @@ def test_leaf_selection_keeps_real_leaves_in_node_order_and_leaves_out_big_shape
 
 
 def test_teacher_forced_and_free_leaves_match_the_trees(batch, trees, config, params, sem):
-    decoded = vae.forward(params, batch, KEY, config).decoded
-    tf = pl.teacher_forced_leaves(decoded, batch, 8)
+    """Teacher forced: the ground-truth leaves; ``posterior``: the leaves of the free decodings
+    of the step's own posterior samples z, one per valid row."""
+    forward = vae.forward(params, batch, KEY, config)
+    tf = pl.teacher_forced_leaves(forward.decoded, batch, 8)
     assert np.asarray(tf.mask).sum(1).tolist() == [len(leaf_boxes(t)) for t in trees]
-    z = jax.random.normal(jax.random.key(5), (6, config.feature_size))
-    free = vae.decode(params, z, config)
-    leaves = pl.free_decoded_leaves(free, 64)
+    posterior = pl.PhysicsLoss(dataclasses.replace(SETTINGS, decoding="posterior", max_parts=64), config)
+    leaves = posterior.leaves(params, batch, forward, KEY)
+    free = vae.decode(params, forward.z, config)
+    np.testing.assert_array_equal(leaves.scored, np.asarray(batch.shape_valid))
     for row, tree in enumerate(vae.decoded_to_trees(free, sem)):
         want = np.sort(leaf_boxes(tree)[:, :6], axis=0)
         got = np.sort(np.asarray(leaves.boxes[row])[np.asarray(leaves.mask[row])][:, :6], axis=0)
@@ -103,6 +106,8 @@ def test_physics_gradient_into_the_network_matches_central_differences(config, b
     assert float(metrics["physics_left_out"]) == 0
     grad_norm = float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads))))
     assert grad_norm > 1.0
+    # the physics trains the decoder only: z is held (``through_encoder`` off)
+    assert all(float(jnp.max(jnp.abs(g))) == 0.0 for g in jax.tree.leaves(grads["encoder"]))
     f = jax.jit(lambda p: _physics_of(config, batch)(p)[0])
     rng = np.random.default_rng(0)
     direction = jax.tree.map(lambda x: jnp.asarray(rng.standard_normal(x.shape), x.dtype), params)
@@ -185,6 +190,15 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
     assert settings.physics.exact is False  # training scores the relaxed MOI by default
     exact = physics_settings(load_config(None, ["physics.enabled=true", "physics.exact=true"]), trees)
     assert exact.physics.exact is True
+    assert (settings.reach, settings.w_gap, settings.through_encoder) == (0.0, 0.0, False)
+    assert settings.host_contact() == settings.physics.contact
+    gaps = physics_settings(load_config(None, ["physics.enabled=true", "physics.reach=0.08", "physics.w_gap=5",
+                                               "physics.through_encoder=true", "physics.decoding=posterior"]), trees)
+    assert (gaps.reach, gaps.w_gap, gaps.through_encoder, gaps.decoding) == (0.08, 5.0, True, "posterior")
+    assert (gaps.host_contact().contact_tol, gaps.host_contact().ground_tol) == (0.08, 0.08)
+    assert gaps.solved_physics().contact == gaps.host_contact()
+    with pytest.raises(ConfigError, match="physics.reach"):
+        load_config(None, ["physics.reach=-1"])
     with pytest.raises(ConfigError, match="physics.exact"):
         load_config(None, ["physics.exact=3"])
     with pytest.raises(ConfigError, match="physics.decoding"):
@@ -195,13 +209,17 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
 
 def test_fraction_scores_a_random_subset_of_rows(config, batch, params):
     loss = pl.PhysicsLoss(dataclasses.replace(SETTINGS, fraction=0.5), config)
-    decoded = vae.forward(params, batch, KEY, config).decoded
-    assert loss.leaves(params, batch, decoded, KEY).mask.shape == (2, 8)
+    forward = vae.forward(params, batch, KEY, config)
+    assert loss.leaves(params, batch, forward, KEY).mask.shape == (2, 8)
 
 
-# ----------------------------------------------------------------------------- data parallel
+# ----------------------------------------------------------------------------- train steps
 
-_TWO_DEVICES = textwrap.dedent("""
+# One process with 2 forced CPU devices serves both train-step checks, so the physics step is
+# compiled once for one device: its weight starts at step 1 (``extra_warmup=(1, 0)``), so its
+# first update is checked against the plain step's and its second (physics in the gradient)
+# against the same update on 2 devices.
+_TRAIN_STEPS = textwrap.dedent("""
     import jax, numpy as np
     jax.config.update("jax_enable_x64", True)
     from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
@@ -217,25 +235,86 @@ _TWO_DEVICES = textwrap.dedent("""
                          decode_max_nodes=16, decode_level_width=4)
     spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
     batch = pl.as_model_batch(trees_to_batch(trees, spec, sem))
-    settings = pl.PhysicsLossSettings(decoding="teacher_forced", max_parts=8, max_vertices=96)
+    # max_vertices: this network's piles of parts have many interface vertices
+    settings = pl.PhysicsLossSettings(decoding="teacher_forced", max_parts=8, max_vertices=384)
     optimizer = make_optimizer()
-    step = make_train_step(config, optimizer, extra_loss=pl.PhysicsLoss(settings, config))
+    plain = make_train_step(config, optimizer)
+    physics = make_train_step(config, optimizer, extra_loss=pl.PhysicsLoss(settings, config), extra_warmup=(1, 0))
     state = init_train_state(jax.random.key(0), config, optimizer)
+    def flat(params):
+        return np.concatenate([np.ravel(x) for x in jax.tree.leaves(params)])
+    one = sharding.data_mesh(jax.devices()[:1])
+    state, batch1 = sharding.replicate(state, one), sharding.shard_batch(batch, one)
+    held, metrics = physics(state, batch1)
+    print("start", float(metrics["physics"]), float(metrics["physics_left_out"]),
+          float(np.max(np.abs(flat(held.params) - flat(plain(state, batch1)[0].params)))))
     for devices in (jax.devices()[:1], jax.devices()):
         mesh = sharding.data_mesh(devices)
-        new, metrics = step(sharding.replicate(state, mesh), sharding.shard_batch(batch, mesh))
+        new, metrics = physics(sharding.replicate(held, mesh), sharding.shard_batch(batch, mesh))
         print(len(devices), repr(float(metrics["total"])), repr(float(metrics["physics"])),
               repr(float(np.abs(np.asarray(new.params["decoder"]["box"]["center"]["w"])).sum())))
 """)
 
 
-@pytest.mark.slow
-def test_two_forced_cpu_devices_give_the_loss_of_one():
+@pytest.fixture(scope="module")
+def train_step_checks():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    out = subprocess.run([sys.executable, "-c", _TWO_DEVICES], env=env, capture_output=True, text=True, timeout=900)
+    out = subprocess.run([sys.executable, "-c", _TRAIN_STEPS], env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
-    rows = [line.split() for line in out.stdout.splitlines() if line[:1] in "12"]
-    one, two = rows
+    return [line.split() for line in out.stdout.splitlines() if line.split()[:1] in (["start"], ["1"], ["2"])]
+
+
+@pytest.mark.slow
+def test_before_its_start_step_the_physics_step_updates_as_the_baseline(train_step_checks):
+    """The weight is zero before ``start_step``: the same update as the step without physics
+    (what lets the experiment fork the physics model from the baseline's checkpoint there)."""
+    _, physics, left_out, largest_difference = train_step_checks[0]
+    assert float(physics) > 100 and float(left_out) == 0  # the physics is computed, just not weighted
+    assert float(largest_difference) < 1e-7
+
+
+@pytest.mark.slow
+def test_two_forced_cpu_devices_give_the_loss_of_one(train_step_checks):
+    one, two = train_step_checks[1:]
     assert (one[0], two[0]) == ("1", "2")
+    assert float(one[2]) > 100  # the physics is in this update
     for a, b in zip(one[1:], two[1:]):
         assert float(b) == pytest.approx(float(a), rel=1e-5)
+
+
+def test_gap_term_brings_a_part_within_reach_down_onto_its_support():
+    """An arm-like block 0.04 above a slab's edge touches nothing: the Hover Penalty pulls its
+    centroid toward the slab's, partly sideways. With ``reach`` the host counts it as resting on
+    the slab (HP 0), the gap penalty of its loaded vertices is analytic, its gradient points
+    straight down, and descent closes the gap to within the ordinary contact tolerance."""
+    from jaxstruct.physics.solver.problem import scales
+
+    legs = [[x, 0.25, 0, 0.1, 0.5, 0.1] for x in (-0.4, 0.4)]
+    slab = [[0, 0.55, 0, 1.0, 0.1, 0.4]]
+    block = [[0.35, 0.74, 0, 0.2, 0.2, 0.2]]  # bottom at 0.64, the slab's top at 0.60
+    boxes = jnp.asarray(np.array([b + [1, 0, 0, 0, 1, 0] for b in legs + slab + block], np.float32)[None])
+    mask = jnp.ones((1, 4), bool)
+    plain = dataclasses.replace(SETTINGS, max_parts=4, max_vertices=48)
+    reach = dataclasses.replace(plain, w_hp=0.0, reach=0.08, w_gap=1.0)
+
+    def step_of(settings):
+        return jax.jit(jax.value_and_grad(lambda b: pl.physics_term(pl.LeafBoxes(b, mask, jnp.ones(1, bool)),
+                                                                     settings), has_aux=True))
+
+    (_, without), hp_grad = step_of(plain)(boxes)
+    assert float(without["hover_penalty"]) > 0.3 and abs(float(hp_grad[0, 3, 0])) > 0.5  # sideways pull
+    step = step_of(reach)
+    (value, metrics), grad = step(boxes)
+    assert float(metrics["hover_penalty"]) == 0.0
+    _, length = scales(jnp.prod(boxes[0, :, 3:6], axis=1).astype(jnp.float64), boxes[0, :, :3].astype(jnp.float64),
+                       mask[0])
+    tol = 0.5 * SETTINGS.physics.contact.contact_tol
+    loaded_vertices = float(metrics["gap"]) / ((0.04 - tol) / float(length)) ** 2
+    assert loaded_vertices == pytest.approx(round(loaded_vertices), abs=1e-3) and round(loaded_vertices) >= 3
+    assert float(grad[0, 3, 1]) > 0 and abs(float(grad[0, 3, 0])) < 1e-6 * abs(float(grad[0, 3, 1]))
+    x = boxes
+    for _ in range(60):
+        (_, metrics), grad = step(x)
+        x = x - 0.02 * grad
+    gap = (x[0, 3, 1] - x[0, 3, 4] / 2) - (x[0, 2, 1] + x[0, 2, 4] / 2)
+    assert float(gap) < SETTINGS.physics.contact.contact_tol and float(metrics["gap"]) < 1e-6

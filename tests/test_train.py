@@ -22,7 +22,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(REPO, "configs")
 EXAMPLE = os.path.join(REPO, "tests", "data", "partnet_chair_example.json")
 
-from tiny_runs import metrics_rows, tiny_config as make_tiny_config  # noqa: E402
+from tiny_runs import FORK_STEP, metrics_rows, tiny_config as make_tiny_config  # noqa: E402
 
 
 def _one_line_error(capsys) -> str:
@@ -436,12 +436,23 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
     StructureNet's terms plus the physics term), samples from each, the report with its figures."""
     import dataclasses
 
-    from jaxstruct.eval.physics_experiment import REPORT_KEYS, finished_run, model_configs
+    from jaxstruct.eval.physics_experiment import FORK_FILE, REPORT_KEYS, finished_run, model_configs
     from jaxstruct.train.config import SampleConfig
 
     out, config, saved = tiny_experiment
-    rows = metrics_rows(os.path.join(out, "physics"), drop=())
-    assert set(EXPECTED_COLUMNS) | {"moi", "hover_penalty", "physics", "physics_left_out"} == set(rows[0])
+    all_rows = metrics_rows(os.path.join(out, "physics"), drop=())
+    assert set(EXPECTED_COLUMNS) | {"moi", "hover_penalty", "physics", "physics_left_out"} == set(all_rows[0])
+    # forked from the baseline's checkpoint at physics.start_step: its rows up to there, then its own
+    with open(os.path.join(out, "physics", FORK_FILE), encoding="utf-8") as f:
+        fork = json.load(f)
+    assert fork["step"] == FORK_STEP == config.physics.start_step and fork["train_seconds"] > 0
+    baseline_rows = metrics_rows(os.path.join(out, "baseline"), drop=())
+    copied = [r for r in all_rows if int(r["step"]) <= FORK_STEP]
+    assert [{k: r[k] for k in baseline_rows[0]} for r in copied] == [r for r in baseline_rows
+                                                                     if int(r["step"]) <= FORK_STEP]
+    assert all(r["moi"] == "" for r in copied)
+    rows = [r for r in all_rows if int(r["step"]) > FORK_STEP]
+    assert rows and [s for s, _ in ckpt.list_checkpoints(os.path.join(out, "physics"))][0] == FORK_STEP
     for row in rows:
         moi, hover, physics = float(row["moi"]), float(row["hover_penalty"]), float(row["physics"])
         assert moi >= 0 and hover >= 0 and physics == pytest.approx(moi + hover, rel=1e-5)

@@ -22,6 +22,9 @@ def tiny_config(data_cache: str):
     return load_config(SMOKE, TINY + [f"data.dir={data_cache}"])
 
 
+FORK_STEP = 3  # TINY's checkpoint_every
+
+
 def shared_experiment(root) -> tuple[str, object, dict]:
     """``(out_dir, config, report)`` of the tiny physics experiment (one epoch a model) under
     ``root``, run once for every test process that asks (a file lock: xdist workers share it)."""
@@ -31,7 +34,9 @@ def shared_experiment(root) -> tuple[str, object, dict]:
 
     out = os.path.join(root, "tiny_experiment")
     config = tiny_config(os.path.join(root, "tiny_experiment_data"))
-    config = dataclasses.replace(config, train=dataclasses.replace(config.train, epochs=1))
+    # the physics model forks from the baseline's step-3 checkpoint (``physics.start_step``)
+    config = dataclasses.replace(config, train=dataclasses.replace(config.train, epochs=1),
+                                 physics=dataclasses.replace(config.physics, start_step=FORK_STEP))
     with open(os.path.join(root, "tiny_experiment.lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         report_path = os.path.join(out, "report.json")

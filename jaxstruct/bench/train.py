@@ -30,7 +30,7 @@ TARGET_PHYSICS_OVERHEAD = 1.3   # step with MOI + HP over step without (issue: t
 def add_arguments(parser) -> None:
     parser.add_argument("--physics", action="store_true",
                         help="also time the step with MOI + Hover Penalty in the loss: the overhead and its split")
-    parser.add_argument("--decoding", default="teacher_forced", choices=("teacher_forced", "prior", "both"),
+    parser.add_argument("--decoding", default="teacher_forced", choices=("teacher_forced", "posterior", "prior", "both"),
                         help="--physics: which leaf boxes the physics scores (default teacher_forced, as physics.decoding)")
     parser.add_argument("--pretrain-steps", type=int, default=150,
                         help="--physics: baseline steps before timing, so the boxes look like chairs (default 150)")

@@ -64,7 +64,7 @@ def score_model(run_dir: str, n_samples: int | None, seed: int, prior: str | Non
     recon = mean_scores(reconstruction_scores(tests, model.reconstruct(tests)))
     gen = generation_scores(samples, tests)
     with open(os.path.join(run_dir, "summary.json"), encoding="utf-8") as f:
-        train_seconds = float(json.load(f)["wall_s"])
+        train_seconds = float(json.load(f)["wall_s"]) + forked_seconds(run_dir)
     return {**sample_physics(samples), "recon_chamfer": recon["chamfer"], "coverage": gen["coverage"],
             "mmd": gen["mmd"], "train_seconds": train_seconds, "n_test": len(tests),
             "sample_prior": prior, "steps": model.step}
@@ -97,6 +97,59 @@ def finished_run(run_dir: str, config) -> bool:
     return not training_differences(saved, config) and summary.get("epochs_completed", 0) >= config.train.epochs
 
 
+FORK_FILE = "forked_from.json"
+
+
+def fork_from_baseline(baseline_dir: str, physics_dir: str, config) -> bool:
+    """Start the physics run from the baseline's checkpoint at ``physics.start_step``, where
+    there is one and the physics run has not begun: before that step the physics weight is zero,
+    so the two runs are the same up to it (the same seed, data order and updates), and the
+    physics run trains only the steps after it. The checkpoint and the metrics rows up to it are
+    copied; ``FORK_FILE`` records the step and the baseline's training seconds to it (counted in
+    the physics model's ``train_seconds``). Returns whether it forked."""
+    import csv
+    import shutil
+
+    from jaxstruct.train import checkpoint as ckpt
+    from jaxstruct.train.config import load_config, save_config, training_differences
+
+    step = config.physics.start_step
+    if step <= 0 or os.path.exists(os.path.join(physics_dir, "config.yaml")):
+        return False
+    found = dict(ckpt.list_checkpoints(baseline_dir)) if os.path.isdir(baseline_dir) else {}
+    if step not in found:
+        return False
+    try:
+        saved = load_config(os.path.join(baseline_dir, "config.yaml"))
+    except (OSError, ValueError):
+        return False
+    if any(not key.startswith("physics.") for key in training_differences(saved, config)):
+        return False
+    rows = ckpt.read_metadata(found[step])["position"]["metrics_rows"]
+    with open(os.path.join(baseline_dir, "metrics.csv"), newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        kept = [next(reader)] + [row for _, row in zip(range(rows), reader)]
+    wall_column = kept[0].index("wall_s")
+    baseline_seconds = float(kept[-1][wall_column]) if rows else 0.0
+    os.makedirs(os.path.join(physics_dir, "checkpoints"))
+    shutil.copytree(found[step], os.path.join(physics_dir, "checkpoints", os.path.basename(found[step])))
+    with open(os.path.join(physics_dir, "metrics.csv"), "w", newline="", encoding="utf-8") as f:
+        csv.writer(f).writerows(kept)
+    save_config(config, os.path.join(physics_dir, "config.yaml"))
+    with open(os.path.join(physics_dir, FORK_FILE), "w", encoding="utf-8") as f:
+        json.dump({"run": os.path.abspath(baseline_dir), "step": step, "train_seconds": baseline_seconds}, f)
+    return True
+
+
+def forked_seconds(run_dir: str) -> float:
+    """The baseline's training seconds a forked run started from (0 for a run of its own)."""
+    try:
+        with open(os.path.join(run_dir, FORK_FILE), encoding="utf-8") as f:
+            return float(json.load(f)["train_seconds"])
+    except OSError:
+        return 0.0
+
+
 def run_experiment(config, out_dir: str, n_samples: int | None = None, seed: int = 0, train=None) -> dict:
     """Train (or resume) both models under ``out_dir`` and write the report; returns report.json's
     content. ``train``: the training function (``jaxstruct.train.loop.train``)."""
@@ -107,6 +160,8 @@ def run_experiment(config, out_dir: str, n_samples: int | None = None, seed: int
     for name, model_config in model_configs(config).items():
         run_dir = os.path.join(out_dir, name)
         if not finished_run(run_dir, model_config):
+            if name == "physics":
+                fork_from_baseline(os.path.join(out_dir, "baseline"), run_dir, model_config)
             train(model_config, run_dir, resume=os.path.exists(os.path.join(run_dir, "config.yaml")))
         report["models"][name] = score_model(run_dir, n_samples, seed, prior=config.sample.prior)
     report["physics_curves"] = physics_curves(os.path.join(out_dir, "physics"))

@@ -23,12 +23,13 @@ from jaxstruct.model.losses import free_nats_kl, kl_divergence, reconstruction_l
 from jaxstruct.shape import EDGE_TYPES, Edge, Node
 
 __all__ = ["ModelConfig", "DecodedBatch", "TeacherForced", "ExtraLoss", "Forward", "init_params", "encode", "forward",
-           "loss_fn", "decode", "decoded_to_trees", "reconstruct", "semantic_tables"]
+           "loss_fn", "teacher_forced", "decode", "decoded_to_trees", "reconstruct", "semantic_tables"]
 
-# extra_loss(params, batch, decoded, key, inputs) -> (scalar, metrics): e.g. the physics terms
-# (jaxstruct.train.physics_loss); added to the total as is (weight it inside). ``key`` is the
+# extra_loss(params, batch, forward, key, inputs) -> (scalar, metrics): e.g. the physics terms
+# (jaxstruct.train.physics_loss); ``forward`` is the step's ``Forward`` (posterior, its sample z,
+# the teacher-forced decoding); added to the total as is (weight it inside). ``key`` is the
 # step's own PRNG key (fold it in before use), ``inputs`` whatever the caller passed to loss_fn.
-ExtraLoss = Callable[[dict, TreeBatch, TeacherForced, jax.Array, Any], tuple[jax.Array, dict[str, jax.Array]]]
+ExtraLoss = Callable[[dict, TreeBatch, "Forward", jax.Array, Any], tuple[jax.Array, dict[str, jax.Array]]]
 
 RECONSTRUCTION_TERMS = ("box", "anchor", "leaf", "exists", "semantic", "edge_exists", "sym", "adj")
 
@@ -57,6 +58,11 @@ class Forward(NamedTuple):
     decoded: TeacherForced
 
 
+def teacher_forced(params: dict, z: jax.Array, batch: TreeBatch, config: ModelConfig) -> TeacherForced:
+    """The decoding of latents z (B, F) along the batch's ground-truth structure."""
+    return dec.teacher_forced(params["decoder"], z, batch, config)
+
+
 def forward(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig) -> Forward:
     """Encode, sample z = mu + sigma * eps (eps from ``key``; z = mu when not variational) and
     decode along the ground-truth structure."""
@@ -65,7 +71,7 @@ def forward(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig)
         z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(key, mu.shape, mu.dtype)
     else:
         z = mu
-    return Forward(mu, logvar, z, dec.teacher_forced(params["decoder"], z, batch, config))
+    return Forward(mu, logvar, z, teacher_forced(params, z, batch, config))
 
 
 def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
@@ -80,7 +86,8 @@ def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
     without kldiv; ``total`` = what is minimised) plus whatever ``extra_loss`` reports
     (it is given ``extra_inputs``).
     """
-    mu, logvar, _, decoded = forward(params, batch, key, config)
+    fwd = forward(params, batch, key, config)
+    mu, logvar, decoded = fwd.mu, fwd.logvar, fwd.decoded
     valid = jnp.asarray(batch.shape_valid)
     if config.variational:
         kl = kl_divergence(mu, logvar)
@@ -94,7 +101,7 @@ def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
     metrics["recon"] = sum(metrics[name] for name in RECONSTRUCTION_TERMS)
     total = metrics["recon"] + kl_scale * weights["kldiv"] * _batch_mean(kl_objective, valid)
     if extra_loss is not None:
-        extra, extra_metrics = extra_loss(params, batch, decoded, key, extra_inputs)
+        extra, extra_metrics = extra_loss(params, batch, fwd, key, extra_inputs)
         total = total + extra_scale * extra
         metrics.update(extra_metrics)
     metrics["total"] = total

@@ -22,7 +22,10 @@ from jaxstruct.physics.force_model import ForceSystem
 from jaxstruct.physics.solver import (BatchSchedule, DualProblem, DualSolution, Relaxation, contact_wrenches,
                                       dual_objective, dual_problem, polish_dual, primal_from_dual, solve_dual,
                                       solve_dual_batch)
-from jaxstruct.physics.system import ContactStructure, force_system
+from jaxstruct.physics.system import ContactStructure, force_system, vertex_gaps
+
+# a vertex carrying more compression than this times the total weight holds its gap's parts up
+LOADED = 1e-6
 
 
 class PhysicsConfig(NamedTuple):
@@ -70,6 +73,24 @@ def hover_penalty(centroids: jnp.ndarray, part_mask: jnp.ndarray, grounded: jnp.
     nearest = jnp.min(to_grounded, axis=1)
     hovering = part_mask & ~grounded
     return jnp.sum(jnp.where(hovering & jnp.isfinite(nearest), nearest, 0.0))
+
+
+def gap_penalty(boxes: jnp.ndarray, structure: ContactStructure, compression: jnp.ndarray,
+                contact: ContactConfig, verdict: ContactConfig, weight: jnp.ndarray, length: jnp.ndarray) -> jnp.ndarray:
+    """Sum over the loaded vertices of ((gap - tol) / length)^2: boxes (P, 12), compression (V,)
+    → (). The structure was found with ``contact``'s wider tolerances (parts within reach count as
+    touching: MOI and Hover Penalty alone cannot bring a part that touches nothing down onto
+    another); this closes the gaps the shape leans on (compression above ``LOADED`` × ``weight``,
+    decided without gradient) down to half ``verdict``'s tolerances (``contact_tol``,
+    ``ground_tol`` to the ground): inside what counts as contact, since small gradient steps
+    approach the target from outside and never reach it. Gaps that carry no load are left open."""
+    loaded = jax.lax.stop_gradient(compression > LOADED * weight)
+    gaps = vertex_gaps(boxes, structure, contact)
+    ground = structure.part_mask.shape[0]
+    to_ground = (structure.part_a == ground) | (structure.part_b == ground)
+    tolerance = 0.5 * jnp.where(to_ground, verdict.ground_tol, verdict.contact_tol)
+    excess = jnp.maximum(gaps - tolerance, 0.0) / length
+    return jnp.sum(jnp.where(loaded, excess**2, 0.0))
 
 
 def shape_physics(boxes: jnp.ndarray, structure: ContactStructure,

@@ -12,7 +12,7 @@ another (a leg short of the ground, an arm above the seat) touches nothing: no g
 either brings it down. So the repair's physics counts parts within ``reach`` as touching (the
 contact rule's gap closing, ``ContactConfig(contact_tol=reach, ground_tol=reach)``), which tells
 which of those gaps the shape leans on, and the gap term closes the gaps at the vertices that
-carry compression (more than ``LOADED`` W0, decided afresh each step, no gradient) down to the
+carry compression (``moi.gap_penalty``: more than ``moi.LOADED`` W0, decided afresh each step, no gradient) down to the
 verdict's tolerance tol_v (``contact_tol``, ``ground_tol`` to the ground), which already counts
 as contact: gaps that carry no load are left open, and a light part's gap counts as much as a
 heavy one's. Interfaces are recomputed on the host at every trial point. The descent is in the metric
@@ -33,14 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.geometry.interfaces import compute_interfaces
-from jaxstruct.physics.moi import PhysicsConfig, shape_physics
+from jaxstruct.physics.moi import PhysicsConfig, gap_penalty, shape_physics
 from jaxstruct.physics.pipeline import ShapeScore, bucket_for, score_shapes
 from jaxstruct.physics.solver.problem import scales
-from jaxstruct.physics.system import pad_boxes, pad_structure, vertex_gaps
-
-
-# a vertex carrying more compression than this times the total weight holds its gap's parts up
-LOADED = 1e-6
+from jaxstruct.physics.system import pad_boxes, pad_structure
 
 
 class RepairConfig(NamedTuple):
@@ -95,16 +91,10 @@ def _objective(config: RepairConfig):
     def objective(params, axes, structure, start, weight, length):
         boxes = jnp.concatenate([params, axes], axis=1)
         result = shape_physics(boxes, structure, physics)
-        loaded = jax.lax.stop_gradient(result.compression > LOADED * weight)
-        # a gap the verdict's physics already counts as contact needs no closing
-        gaps = vertex_gaps(boxes, structure, physics.contact)
-        ground = structure.part_mask.shape[0]
-        to_ground = (structure.part_a == ground) | (structure.part_b == ground)
-        tolerance = jnp.where(to_ground, verdict.ground_tol, verdict.contact_tol)
-        gaps = jnp.maximum(gaps - tolerance, 0.0) / length
+        gaps = gap_penalty(boxes, structure, result.compression, physics.contact, verdict, weight, length)
         moved = jnp.where(structure.part_mask[:, None], params - start, 0.0) / length
         return (config.w_moi * result.moi / weight**2 + config.w_hp * result.hover_penalty / length
-                + config.w_gap * jnp.sum(jnp.where(loaded, gaps**2, 0.0)) + config.proximity * jnp.sum(moved**2))
+                + config.w_gap * gaps + config.proximity * jnp.sum(moved**2))
 
     return jax.jit(jax.value_and_grad(objective))
 

@@ -78,8 +78,11 @@ class PhysicsTrainConfig:
     enabled: bool = False
     w_moi: float = 1.0                 # the paper's weights
     w_hp: float = 1.0
-    decoding: str = "teacher_forced"   # teacher_forced | prior | both: which leaf boxes are scored (README)
+    decoding: str = "teacher_forced"   # teacher_forced | posterior | prior | both: which leaf boxes are scored (README)
     prior_samples: int = 0             # prior / both: free decodings of z ~ N(0, I) a step (0: batch_size)
+    reach: float = 0.0                 # > 0: parts this close count as touching in the loss, and ...
+    w_gap: float = 0.0                 # ... their loaded gaps are closed with this weight (the repair's gap term)
+    through_encoder: bool = False      # the physics gradient also trains the encoder, through z (README)
     max_parts: int = 0                 # leaves a shape's physics holds (0: the training data's largest, bucketed)
     max_vertices: int = 0              # interface vertices a shape's physics holds (0: 12 per part)
     fraction: float = 1.0              # share of each batch scored (the seed paper: 0.125)
@@ -427,6 +430,8 @@ def validate_config(config: RunConfig, source: str) -> None:
         (train.max_steps is None or train.max_steps >= 1, "train.max_steps", "must be at least 1"),
         (0 <= train.seed < 2 ** 63, "train.seed", "must be a non-negative 63-bit integer"),
         (physics.w_moi >= 0 and physics.w_hp >= 0, "physics.w_moi/w_hp", "must be non-negative"),
+        (physics.w_gap >= 0, "physics.w_gap", "must be non-negative"),
+        (0 <= physics.reach <= 1, "physics.reach", "must be between 0 (off) and 1 (shape units)"),
         (physics.decoding in DECODINGS, "physics.decoding", f"must be one of {', '.join(DECODINGS)}"),
         (physics.host in HOST_MODES, "physics.host", f"must be one of {', '.join(HOST_MODES)}"),
         (0 <= physics.max_parts <= MAX_PARTS, "physics.max_parts", f"must be between 0 (automatic) and {MAX_PARTS}"),

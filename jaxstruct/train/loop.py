@@ -172,6 +172,8 @@ class _MetricsLog:
             names = sorted(k for k in values if k not in LEADING_COLUMNS + TRAILING_COLUMNS)
             self.columns = list(LEADING_COLUMNS) + names + list(TRAILING_COLUMNS)
             self._rewrite([])
+        elif any(k not in self.columns for k in values):
+            self._add_columns(values)
         with open(self.path, "a", newline="", encoding="utf-8") as f:
             csv.writer(f).writerow([_csv_value(values.get(c, "")) for c in self.columns])
         self.rows += 1
@@ -180,6 +182,15 @@ class _MetricsLog:
                 if name not in ("split", "epoch", "step") and isinstance(value, (int, float)):
                     self.writer.add_scalar(f"{values['split']}/{name}", value, values["step"])
             self.writer.flush()
+
+    def _add_columns(self, values: dict) -> None:
+        """New metrics (a run forked from one without physics): the earlier rows get empty cells."""
+        with open(self.path, newline="", encoding="utf-8") as f:
+            old = list(csv.DictReader(f))
+        named = [c for c in self.columns if c not in LEADING_COLUMNS + TRAILING_COLUMNS]
+        names = sorted(set(named) | {k for k in values if k not in LEADING_COLUMNS + TRAILING_COLUMNS})
+        self.columns = list(LEADING_COLUMNS) + names + list(TRAILING_COLUMNS)
+        self._rewrite([[row.get(c, "") for c in self.columns] for row in old])
 
     def last_rows(self) -> tuple[dict, dict]:
         """The latest train and val rows already in the file (after a resume), as dicts."""
@@ -310,7 +321,8 @@ def physics_settings(config: RunConfig, train_trees: list):
                                   prior_samples=p.prior_samples, max_parts=max_parts,
                                   max_vertices=p.max_vertices or 12 * max_parts, fraction=p.fraction,
                                   start_step=p.start_step, warmup_steps=p.warmup_steps, host=p.host,
-                                  physics=pl.PhysicsConfig(exact=p.exact))
+                                  physics=pl.PhysicsConfig(exact=p.exact), reach=p.reach, w_gap=p.w_gap,
+                                  through_encoder=p.through_encoder)
 
 
 @functools.lru_cache(maxsize=4)

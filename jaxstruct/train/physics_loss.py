@@ -11,10 +11,27 @@ The physics sees the leaf boxes of
 
 * ``"teacher_forced"``: the ground-truth structure decoded from the posterior sample (the
   reconstruction's boxes, already computed by the loss);
+* ``"posterior"``: free decodings of the same posterior samples z, one per valid batch row:
+  draws of the aggregate posterior, which is what the fitted sampling prior (``sample.prior:
+  fitted``) imitates, so these are the shapes users sample;
 * ``"prior"``: free decodings of z ~ N(0, I), one per batch row or ``prior_samples`` (what
-  users sample and what the experiment scores; the discrete decisions are held fixed, the
-  boxes carry the gradient);
-* ``"both"``: the two, concatenated.
+  ``sample.prior: standard`` samples);
+* ``"both"``: teacher forced and prior, concatenated.
+
+In a free decoding the discrete decisions (which slots exist, which nodes are leaves) are held
+fixed and the boxes carry the gradient.
+
+The gradient trains the decoder only (``through_encoder=False``, the default): the posterior
+sample z is held fixed (teacher forced: decoded once more from the held z). Through the encoder
+the physics' cheapest descent is to make every code alike, since the average chair stands: on
+the quick chairs, posterior decodings with the gradient through z took the KL from 1.74 to 0.92
+and doubled the validation reconstruction loss (11 → 22) in 200 steps.
+
+``reach`` > 0 (with ``w_gap``): the host finds the interfaces with parts within ``reach``
+counted as touching, and the term gains ``w_gap`` times the gap penalty of the loaded vertices
+(``physics.moi.gap_penalty``, as the repair): without it no term brings a part that touches
+nothing (an arm just above the seat) down onto another; the Hover Penalty's pull toward the
+nearest grounded centroid is mostly sideways.
 
 The interfaces are discrete (which box faces bound each interface polygon), so holding them
 fixed is exact almost everywhere: the gradient is that of the MOI with the contact structure
@@ -46,11 +63,12 @@ from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces_batc
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch, TeacherForced
-from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics
+from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics, gap_penalty
+from jaxstruct.physics.solver.problem import scales
 from jaxstruct.physics.pipeline import bucket_for
 from jaxstruct.physics.system import UNIT_BOX, ContactStructure, empty_structure, pad_structure
 
-DECODINGS = ("teacher_forced", "prior", "both")
+DECODINGS = ("teacher_forced", "posterior", "prior", "both")
 HOST_MODES = ("callback", "prepass")
 MAX_PARTS = 64
 
@@ -70,6 +88,21 @@ class PhysicsLossSettings:
     warmup_steps: int = 0            # ... then rises linearly to 1 over this many
     host: str = "callback"
     physics: PhysicsConfig = PhysicsConfig(exact=False)  # the relaxed MOI (``PhysicsTrainConfig.exact``)
+    reach: float = 0.0               # > 0: parts this close count as touching, and ...
+    w_gap: float = 0.0               # ... the loaded gaps are closed with this weight (module docstring)
+    through_encoder: bool = False    # the physics gradient reaches the encoder through z (module docstring)
+
+    def host_contact(self) -> ContactConfig:
+        """The tolerances the host finds interfaces with (``reach`` widens them)."""
+        contact = self.physics.contact
+        if self.reach <= 0:
+            return contact
+        return contact._replace(contact_tol=max(contact.contact_tol, self.reach),
+                                ground_tol=max(contact.ground_tol, self.reach))
+
+    def solved_physics(self) -> PhysicsConfig:
+        """The physics the loss solves: the host's tolerances place the vertices and the ground."""
+        return self.physics._replace(contact=self.host_contact())
 
 
 def enable_float64() -> None:
@@ -178,7 +211,7 @@ def contact_structures_callback(leaves: LeafBoxes, settings: PhysicsLossSettings
     """``host_contact_structures`` called from inside a jitted function (no gradient flows
     into the host; the structure is discrete)."""
     r, p = leaves.mask.shape
-    contact = settings.physics.contact
+    contact = settings.host_contact()
 
     def host(boxes, mask, scored):
         return host_contact_structures(np.asarray(boxes), np.asarray(mask), np.asarray(scored),
@@ -203,14 +236,28 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings, inputs=None) 
     """``(w_moi · mean MOI + w_hp · mean HP, metrics)`` over the scored shapes of ``leaves``;
     ``inputs`` = ``(structure, fits)`` from a pre-pass, or None to call the host from here."""
     structure, fits = contact_structures_callback(leaves, settings) if inputs is None else inputs
-    result = physics_results(leaves, structure, settings.physics)
+    physics = settings.solved_physics()
+    result = physics_results(leaves, structure, physics)
     include = leaves.scored & fits
     moi, hover = _mean(result.moi, include), _mean(result.hover_penalty, include)
-    term = (settings.w_moi * moi + settings.w_hp * hover).astype(jnp.float32)
+    term = settings.w_moi * moi + settings.w_hp * hover
     real = jnp.any(leaves.mask, axis=1)
-    metrics = {"moi": moi.astype(jnp.float32), "hover_penalty": hover.astype(jnp.float32), "physics": term,
+    metrics = {"moi": moi.astype(jnp.float32), "hover_penalty": hover.astype(jnp.float32),
                "physics_left_out": jnp.sum(real & ~include).astype(jnp.float32)}
-    return term, metrics
+    if settings.reach > 0:
+        gaps = jax.vmap(_gap_penalty, in_axes=(0, 0, 0, None, None))(
+            leaves.boxes.astype(jnp.float64), structure, result.compression, physics.contact, settings.physics.contact)
+        gap = _mean(gaps, include)
+        term = term + settings.w_gap * gap
+        metrics["gap"] = gap.astype(jnp.float32)
+    metrics["physics"] = term.astype(jnp.float32)
+    return term.astype(jnp.float32), metrics
+
+
+def _gap_penalty(boxes, structure, compression, contact, verdict):
+    # the scales only normalise: no gradient, or spreading the parts apart would lower the term
+    weight, length = jax.lax.stop_gradient(scales(jnp.prod(boxes[:, 3:6], axis=1), boxes[:, :3], structure.part_mask))
+    return gap_penalty(boxes, structure, compression, contact, verdict, weight, length)
 
 
 class PhysicsLoss:
@@ -229,12 +276,17 @@ class PhysicsLoss:
             raise ValueError(f"physics host must be one of {', '.join(HOST_MODES)} (got {settings.host!r})")
         self.settings, self.model_config = settings, model_config
 
-    def leaves(self, params: dict, batch: TreeBatch, decoded: TeacherForced, key: jax.Array) -> LeafBoxes:
-        """The leaf boxes the physics scores this step (rows: teacher forced, then prior)."""
+    def leaves(self, params: dict, batch: TreeBatch, forward: vae.Forward, key: jax.Array) -> LeafBoxes:
+        """The leaf boxes the physics scores this step (rows: teacher forced, then free decodings)."""
         s, config = self.settings, self.model_config
+        z = forward.z if s.through_encoder else jax.lax.stop_gradient(forward.z)
         parts = []
         if s.decoding in ("teacher_forced", "both"):
+            decoded = forward.decoded if s.through_encoder else vae.teacher_forced(params, z, batch, config)
             parts.append(teacher_forced_leaves(decoded, batch, s.max_parts))
+        if s.decoding == "posterior":
+            free = free_decoded_leaves(vae.decode(params, z, config), s.max_parts)
+            parts.append(free._replace(scored=free.scored & jnp.asarray(batch.shape_valid)))
         if s.decoding in ("prior", "both"):
             n_samples = s.prior_samples or batch.node_exists.shape[0]
             z = jax.random.normal(jax.random.fold_in(key, 1), (n_samples, config.feature_size), jnp.float32)
@@ -247,20 +299,20 @@ class PhysicsLoss:
             leaves = _subset(leaves, rows)
         return leaves
 
-    def __call__(self, params: dict, batch: TreeBatch, decoded: TeacherForced, key: jax.Array,
+    def __call__(self, params: dict, batch: TreeBatch, forward: vae.Forward, key: jax.Array,
                  inputs: Any = None) -> tuple[jax.Array, dict[str, jax.Array]]:
-        return physics_term(self.leaves(params, batch, decoded, key), self.settings, inputs)
+        return physics_term(self.leaves(params, batch, forward, key), self.settings, inputs)
 
     def prepass_leaves(self, params: dict, batch: TreeBatch, key: jax.Array) -> LeafBoxes:
         """The step's forward pass up to the leaf boxes (same key → same boxes), for ``host="prepass"``."""
-        return self.leaves(params, batch, vae.forward(params, batch, key, self.model_config).decoded, key)
+        return self.leaves(params, batch, vae.forward(params, batch, key, self.model_config), key)
 
 
 def prepass_inputs(leaves: LeafBoxes, settings: PhysicsLossSettings):
     """Host structures for the leaves of a pre-pass: ``(structure, fits)`` as device arrays."""
     host = jax.device_get(leaves)
     structure, fits = host_contact_structures(host.boxes, host.mask, host.scored, settings.max_vertices,
-                                              settings.physics.contact)
+                                              settings.host_contact())
     return jax.tree.map(jnp.asarray, structure), jnp.asarray(fits)
 
 
