@@ -1,10 +1,16 @@
-# StructureNet's box VAE on PartNet chairs with MOI + Hover Penalty in the loss (the paper's
-# setting: weights 1.0, here on every shape of every batch):
-#   jaxstruct train --config configs/partnet_chair_physics.yaml data.dir=/path/to/partnetdata/chair_hier
+# StructureNet's box VAE on PartNet chairs with MOI + Hover Penalty in the loss, on every shape
+# of every batch, with the quick chairs' measured recipe (README, "The physics experiment"):
+#   jaxstruct experiment physics --config partnet_chair_physics --out runs/exp_partnet data.dir=/path/to/partnetdata/chair_hier
+# The paper's setting: physics.w_hp=1.0 physics.reach=0 physics.w_gap=0 physics.decoding=teacher_forced
+# physics.start_step=0
 extends: partnet_chair
 
 physics:
   enabled: true
   w_moi: 1.0
-  w_hp: 1.0
-  decoding: teacher_forced
+  w_hp: 0.1
+  reach: 0.08
+  w_gap: 0.5
+  decoding: posterior
+  start_step: 24000          # a checkpoint of the baseline (every 500 steps), about 85 % of its 200 epochs
+  warmup_steps: 500

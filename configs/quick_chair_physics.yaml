@@ -1,17 +1,23 @@
-# The quick procedural run with MOI + Hover Penalty in the loss (Koch et al. 2021, weights 1.0):
-#   jaxstruct train --config configs/quick_chair_physics.yaml --out runs/quick_physics
-# Everything else is configs/quick_chair.yaml.
+# The quick procedural run with MOI + Hover Penalty in the loss (Koch et al. 2021), as measured in
+# the README's physics experiment:
+#   jaxstruct experiment physics --config quick_chair_physics --out runs/exp_quick
+# Everything else is configs/quick_chair.yaml. The paper's setting is one override away:
+#   physics.w_hp=1.0 physics.reach=0 physics.w_gap=0 physics.decoding=teacher_forced
+#   physics.start_step=250 physics.warmup_steps=250
 extends: quick_chair
 
 physics:
   enabled: true
   w_moi: 1.0
-  w_hp: 1.0
-  decoding: teacher_forced   # the reconstruction's leaf boxes; prior / both also score free decodings of z ~ N(0, I) (README)
+  # with real gradients the paper's HP weight 1.0 swamps the reconstruction (HP ~5 a chair:
+  # the generator collapsed to 9 structures, README); gaps within reach are closed by w_gap
+  w_hp: 0.1
+  reach: 0.08                # parts this close count as touching, and their loaded gaps ...
+  w_gap: 0.5                 # ... are closed (the repair's gap term; 10 wrecked the reconstruction)
+  decoding: posterior        # free decodings of the posterior samples: what the fitted prior samples
   max_parts: 0               # 0: the largest training chair's leaf count, bucketed (8, 12, 16, 24, ...)
   max_vertices: 0            # 0: 12 interface vertices per part; larger shapes are left out and counted
   fraction: 1.0              # every shape of every batch (the seed paper: 0.125)
-  start_step: 250            # the random network piles every part in one place (MOI ~600 a chair, HP ~10);
-  warmup_steps: 250          # from the start the physics swamps the reconstruction, so it comes in after
-                             # the KL warm-up and ramps up over 250 steps (metrics log it throughout)
+  start_step: 1500           # a baseline checkpoint: the experiment forks the physics model from it
+  warmup_steps: 100          # (README: from step 250 the physics held the reconstruction back)
   host: callback             # interfaces from inside the jitted step (host: prepass runs a forward pass first)

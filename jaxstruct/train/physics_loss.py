@@ -233,8 +233,10 @@ def _mean(values: jax.Array, include: jax.Array) -> jax.Array:
 
 
 def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings, inputs=None) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """``(w_moi · mean MOI + w_hp · mean HP, metrics)`` over the scored shapes of ``leaves``;
-    ``inputs`` = ``(structure, fits)`` from a pre-pass, or None to call the host from here."""
+    """``(w_moi · mean MOI + w_hp · mean HP [+ w_gap · mean gap penalty], metrics)`` over the
+    scored shapes of ``leaves``, with ``reach``'s tolerances where it is set (the logged ``moi``
+    and ``hover_penalty`` are then those of the shapes with their gaps closed); ``inputs`` =
+    ``(structure, fits)`` from a pre-pass, or None to call the host from here."""
     structure, fits = contact_structures_callback(leaves, settings) if inputs is None else inputs
     physics = settings.solved_physics()
     result = physics_results(leaves, structure, physics)
