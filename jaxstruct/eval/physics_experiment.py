@@ -131,8 +131,10 @@ def fork_from_baseline(baseline_dir: str, physics_dir: str, config) -> bool:
         kept = [next(reader)] + [row for _, row in zip(range(rows), reader)]
     wall_column = kept[0].index("wall_s")
     baseline_seconds = float(kept[-1][wall_column]) if rows else 0.0
-    os.makedirs(os.path.join(physics_dir, "checkpoints"))
-    shutil.copytree(found[step], os.path.join(physics_dir, "checkpoints", os.path.basename(found[step])))
+    # a fork interrupted before its config was written left no run: copy over it
+    os.makedirs(os.path.join(physics_dir, "checkpoints"), exist_ok=True)
+    shutil.copytree(found[step], os.path.join(physics_dir, "checkpoints", os.path.basename(found[step])),
+                    dirs_exist_ok=True)
     with open(os.path.join(physics_dir, "metrics.csv"), "w", newline="", encoding="utf-8") as f:
         csv.writer(f).writerows(kept)
     save_config(config, os.path.join(physics_dir, "config.yaml"))
