@@ -39,3 +39,17 @@ def tiny_experiment(tmp_path_factory):
 
     base = tmp_path_factory.getbasetemp()
     return shared_experiment(str(base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base))
+
+
+# Longest first (the xdist workers take whole files, ``--dist loadfile``): the files whose
+# tests compile or train the most start at once, instead of one of them starting last.
+HEAVY_FIRST = ("test_physics_train_steps.py", "test_demo.py", "test_physics_training.py", "test_notebooks.py",
+               "test_train.py", "test_model.py", "test_latent.py", "test_physics.py")
+
+
+def pytest_collection_modifyitems(items):
+    def rank(item):
+        name = os.path.basename(str(item.fspath))
+        return HEAVY_FIRST.index(name) if name in HEAVY_FIRST else len(HEAVY_FIRST)
+
+    items.sort(key=rank)  # stable: the order inside a file is kept

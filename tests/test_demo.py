@@ -14,16 +14,19 @@ from jaxstruct.train.config import load_config
 from tiny_runs import REPO, metrics_rows
 
 CONFIGS = os.path.join(REPO, "configs")
+DEMO_EPOCHS = 5
 
 
 @pytest.mark.slow
 def test_demo_trains_the_smoke_config_then_samples_and_scores(tmp_path, capsys):
-    """``jaxstruct demo`` (what ``make demo`` runs): the smoke config trains end to end, the
-    samples are valid hierarchies, and each is scored by the physics core and rendered."""
+    """``jaxstruct demo`` (what ``make demo`` runs): the smoke config trains end to end (5 of
+    its 30 epochs: the test is of the pipeline, and the 450 steps were a third of the suite's
+    longest worker), the samples are valid hierarchies, and each is scored by the physics core
+    and rendered."""
     from jaxstruct.io import load_shape
 
     out = tmp_path / "out"
-    assert main(["demo", "--out", str(out), "--samples", "4", "--no-progress"]) == 0
+    assert main(["demo", "--out", str(out), "--samples", "4", "--no-progress", f"train.epochs={DEMO_EPOCHS}"]) == 0
     printed = capsys.readouterr().out
     assert "checkpoint" in printed and "mean MOI" in printed
     rows = metrics_rows(str(out / "run"))
@@ -31,7 +34,8 @@ def test_demo_trains_the_smoke_config_then_samples_and_scores(tmp_path, capsys):
     assert train_totals[-1] < 0.5 * train_totals[0]
     with open(out / "run" / "summary.json") as f:
         run_summary = json.load(f)
-    assert run_summary["epochs_completed"] == load_config(os.path.join(CONFIGS, "smoke.yaml")).train.epochs
+    assert run_summary["epochs_completed"] == DEMO_EPOCHS
+    assert DEMO_EPOCHS < load_config(os.path.join(CONFIGS, "smoke.yaml")).train.epochs
     assert run_summary["skipped_updates"] == 0
     with open(out / "summary.json") as f:
         summary = json.load(f)

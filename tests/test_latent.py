@@ -18,7 +18,7 @@ from jaxstruct.model.layers import init_dense
 from jaxstruct.model.losses import free_nats_kl, kl_divergence
 from jaxstruct.model.vae import ModelConfig, encode, init_params
 from jaxstruct.shape import Edge, make_box, make_leaf, make_node
-from jaxstruct.train.step import warmup_scale
+from jaxstruct.train.step import clip_to_norm, warmup_scale
 
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 
@@ -96,6 +96,17 @@ def test_kl_warmup_rises_linearly_then_stays_at_one():
     delayed = [float(warmup_scale(jnp.asarray(s), 2, start_step=3)) for s in range(7)]
     assert delayed == pytest.approx([0.0, 0.0, 0.0, 0.5, 1.0, 1.0, 1.0])
     assert [float(warmup_scale(jnp.asarray(s), 0, start_step=2)) for s in range(4)] == [0.0, 0.0, 1.0, 1.0]
+
+
+def test_clip_to_norm_scales_a_tree_down_to_the_limit_and_never_up():
+    tree = {"a": jnp.array([3.0, 0.0], jnp.float32), "b": jnp.array([[4.0]], jnp.float32)}  # norm 5
+    clipped = clip_to_norm(tree, jnp.asarray(5.0), jnp.asarray(1.0))
+    np.testing.assert_allclose(clipped["a"], [0.6, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(clipped["b"], [[0.8]], rtol=1e-6)
+    assert clipped["a"].dtype == jnp.float32
+    for limit in (5.0, 10.0, jnp.inf):
+        same = clip_to_norm(tree, jnp.asarray(5.0), jnp.asarray(limit))
+        np.testing.assert_array_equal(same["a"], tree["a"])
 
 
 def test_init_schemes_match_their_distributions():

@@ -5,6 +5,8 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
+from tiny_runs import compile_bound_xla_flags
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NOTEBOOKS = sorted(f for f in os.listdir(os.path.join(REPO, "notebooks")) if f.endswith(".ipynb"))
 FIGURES = {"01_physics_walkthrough.ipynb": 5, "02_train_and_sample.ipynb": 4, "03_physics_vs_baseline.ipynb": 3,
@@ -27,6 +29,7 @@ def test_the_notebooks_are_the_documented_ones_and_stored_without_outputs():
 @pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch, request):
     monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_SMALL", "1")
+    monkeypatch.setenv("XLA_FLAGS", compile_bound_xla_flags())  # the kernel inherits it
     if name.startswith("03"):  # it reads the experiment the tests share (tests/tiny_runs.py)
         monkeypatch.setenv("JAXSTRUCT_EXPERIMENT_DIR", request.getfixturevalue("tiny_experiment")[0])
     monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_OUT", str(tmp_path))

@@ -1,12 +1,8 @@
 """MOI + Hover Penalty as training losses (jaxstruct.train.physics_loss): leaf selection, real
 gradients into the network (central differences), physics-only training, the two host modes,
-the training loop's columns and data parallelism."""
+the training loop's columns (the train steps: tests/test_physics_train_steps.py)."""
 
 import dataclasses
-import os
-import subprocess
-import sys
-import textwrap
 
 import jax
 import jax.numpy as jnp
@@ -191,14 +187,21 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
     exact = physics_settings(load_config(None, ["physics.enabled=true", "physics.exact=true"]), trees)
     assert exact.physics.exact is True
     assert (settings.reach, settings.w_gap, settings.through_encoder) == (0.0, 0.0, False)
+    assert (settings.gap_power, settings.clip_grad_norm) == (2.0, 0.0)
     assert settings.host_contact() == settings.physics.contact
     gaps = physics_settings(load_config(None, ["physics.enabled=true", "physics.reach=0.08", "physics.w_gap=5",
-                                               "physics.through_encoder=true", "physics.decoding=posterior"]), trees)
+                                               "physics.through_encoder=true", "physics.decoding=posterior",
+                                               "physics.gap_power=1", "physics.clip_grad_norm=100"]), trees)
     assert (gaps.reach, gaps.w_gap, gaps.through_encoder, gaps.decoding) == (0.08, 5.0, True, "posterior")
+    assert (gaps.gap_power, gaps.clip_grad_norm) == (1.0, 100.0)
     assert (gaps.host_contact().contact_tol, gaps.host_contact().ground_tol) == (0.08, 0.08)
     assert gaps.solved_physics().contact == gaps.host_contact()
     with pytest.raises(ConfigError, match="physics.reach"):
         load_config(None, ["physics.reach=-1"])
+    with pytest.raises(ConfigError, match="physics.gap_power"):
+        load_config(None, ["physics.gap_power=3"])
+    with pytest.raises(ConfigError, match="physics.clip_grad_norm"):
+        load_config(None, ["physics.clip_grad_norm=-1"])
     with pytest.raises(ConfigError, match="physics.exact"):
         load_config(None, ["physics.exact=3"])
     with pytest.raises(ConfigError, match="physics.decoding"):
@@ -211,75 +214,6 @@ def test_fraction_scores_a_random_subset_of_rows(config, batch, params):
     loss = pl.PhysicsLoss(dataclasses.replace(SETTINGS, fraction=0.5), config)
     forward = vae.forward(params, batch, KEY, config)
     assert loss.leaves(params, batch, forward, KEY).mask.shape == (2, 8)
-
-
-# ----------------------------------------------------------------------------- train steps
-
-# One process with 2 forced CPU devices serves both train-step checks, so the physics step is
-# compiled once for one device: its weight starts at step 1 (``extra_warmup=(1, 0)``), so its
-# first update is checked against the plain step's and its second (physics in the gradient)
-# against the same update on 2 devices.
-_TRAIN_STEPS = textwrap.dedent("""
-    import jax, numpy as np
-    jax.config.update("jax_enable_x64", True)
-    from jaxstruct.data.batch import TreeSpec, fit_spec, trees_to_batch
-    from jaxstruct.data.semantics import load_semantics
-    from jaxstruct.data.synth import generate_chair, shape_rng
-    from jaxstruct.model.config import ModelConfig
-    from jaxstruct.train import physics_loss as pl, sharding
-    from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step
-    assert len(jax.devices()) == 2
-    sem = load_semantics()
-    trees = [generate_chair(shape_rng(0, i), n_parts=5) for i in range(4)]
-    config = ModelConfig(feature_size=16, hidden_size=16, n_semantics=sem.n_semantics,
-                         decode_max_nodes=16, decode_level_width=4)
-    spec = fit_spec(trees, TreeSpec(max_children=config.max_children, n_semantics=sem.n_semantics))
-    batch = pl.as_model_batch(trees_to_batch(trees, spec, sem))
-    # max_vertices: this network's piles of parts have many interface vertices
-    settings = pl.PhysicsLossSettings(decoding="teacher_forced", max_parts=8, max_vertices=384)
-    optimizer = make_optimizer()
-    plain = make_train_step(config, optimizer)
-    physics = make_train_step(config, optimizer, extra_loss=pl.PhysicsLoss(settings, config), extra_warmup=(1, 0))
-    state = init_train_state(jax.random.key(0), config, optimizer)
-    def flat(params):
-        return np.concatenate([np.ravel(x) for x in jax.tree.leaves(params)])
-    one = sharding.data_mesh(jax.devices()[:1])
-    state, batch1 = sharding.replicate(state, one), sharding.shard_batch(batch, one)
-    held, metrics = physics(state, batch1)
-    print("start", float(metrics["physics"]), float(metrics["physics_left_out"]),
-          float(np.max(np.abs(flat(held.params) - flat(plain(state, batch1)[0].params)))))
-    for devices in (jax.devices()[:1], jax.devices()):
-        mesh = sharding.data_mesh(devices)
-        new, metrics = physics(sharding.replicate(held, mesh), sharding.shard_batch(batch, mesh))
-        print(len(devices), repr(float(metrics["total"])), repr(float(metrics["physics"])),
-              repr(float(np.abs(np.asarray(new.params["decoder"]["box"]["center"]["w"])).sum())))
-""")
-
-
-@pytest.fixture(scope="module")
-def train_step_checks():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    out = subprocess.run([sys.executable, "-c", _TRAIN_STEPS], env=env, capture_output=True, text=True, timeout=900)
-    assert out.returncode == 0, out.stderr[-2000:]
-    return [line.split() for line in out.stdout.splitlines() if line.split()[:1] in (["start"], ["1"], ["2"])]
-
-
-@pytest.mark.slow
-def test_before_its_start_step_the_physics_step_updates_as_the_baseline(train_step_checks):
-    """The weight is zero before ``start_step``: the same update as the step without physics
-    (what lets the experiment fork the physics model from the baseline's checkpoint there)."""
-    _, physics, left_out, largest_difference = train_step_checks[0]
-    assert float(physics) > 100 and float(left_out) == 0  # the physics is computed, just not weighted
-    assert float(largest_difference) < 1e-7
-
-
-@pytest.mark.slow
-def test_two_forced_cpu_devices_give_the_loss_of_one(train_step_checks):
-    one, two = train_step_checks[1:]
-    assert (one[0], two[0]) == ("1", "2")
-    assert float(one[2]) > 100  # the physics is in this update
-    for a, b in zip(one[1:], two[1:]):
-        assert float(b) == pytest.approx(float(a), rel=1e-5)
 
 
 def test_gap_term_brings_a_part_within_reach_down_onto_its_support():
@@ -318,3 +252,10 @@ def test_gap_term_brings_a_part_within_reach_down_onto_its_support():
         x = x - 0.02 * grad
     gap = (x[0, 3, 1] - x[0, 3, 4] / 2) - (x[0, 2, 1] + x[0, 2, 4] / 2)
     assert float(gap) < SETTINGS.physics.contact.contact_tol and float(metrics["gap"]) < 1e-6
+    # gap_power 1: the sum of the loaded vertices' excess gaps, and a pull that does not shrink
+    # with the gap: d/d(height) = loaded vertices / length
+    n = round(loaded_vertices)
+    (_, linear), linear_grad = step_of(dataclasses.replace(reach, gap_power=1.0, w_moi=0.0))(boxes)
+    assert float(linear["gap"]) == pytest.approx(n * (0.04 - tol) / float(length), rel=1e-5)
+    assert float(linear_grad[0, 3, 1]) == pytest.approx(n / float(length), rel=1e-4)
+    assert abs(float(linear_grad[0, 3, 0])) < 1e-6

@@ -76,21 +76,25 @@ def hover_penalty(centroids: jnp.ndarray, part_mask: jnp.ndarray, grounded: jnp.
 
 
 def gap_penalty(boxes: jnp.ndarray, structure: ContactStructure, compression: jnp.ndarray,
-                contact: ContactConfig, verdict: ContactConfig, weight: jnp.ndarray, length: jnp.ndarray) -> jnp.ndarray:
-    """Sum over the loaded vertices of ((gap - tol) / length)^2: boxes (P, 12), compression (V,)
-    → (). The structure was found with ``contact``'s wider tolerances (parts within reach count as
-    touching: MOI and Hover Penalty alone cannot bring a part that touches nothing down onto
-    another); this closes the gaps the shape leans on (compression above ``LOADED`` × ``weight``,
-    decided without gradient) down to half ``verdict``'s tolerances (``contact_tol``,
+                contact: ContactConfig, verdict: ContactConfig, weight: jnp.ndarray, length: jnp.ndarray,
+                power: float = 2.0) -> jnp.ndarray:
+    """Sum over the loaded vertices of ((gap - tol)_+ / length)^power: boxes (P, 12), compression
+    (V,) → (). The structure was found with ``contact``'s wider tolerances (parts within reach
+    count as touching: MOI and Hover Penalty alone cannot bring a part that touches nothing down
+    onto another); this closes the gaps the shape leans on (compression above ``LOADED`` ×
+    ``weight``, decided without gradient) down to half ``verdict``'s tolerances (``contact_tol``,
     ``ground_tol`` to the ground): inside what counts as contact, since small gradient steps
-    approach the target from outside and never reach it. Gaps that carry no load are left open."""
+    approach the target from outside and never reach it. Gaps that carry no load are left open.
+    ``power`` 2 pulls in proportion to the gap (the repair, which descends onto the target); 1
+    pulls as hard just over the tolerance as far from it (a training option: the squared pull
+    on gaps of 0.01-0.02 is lost among the reconstruction's gradients)."""
     loaded = jax.lax.stop_gradient(compression > LOADED * weight)
     gaps = vertex_gaps(boxes, structure, contact)
     ground = structure.part_mask.shape[0]
     to_ground = (structure.part_a == ground) | (structure.part_b == ground)
     tolerance = 0.5 * jnp.where(to_ground, verdict.ground_tol, verdict.contact_tol)
     excess = jnp.maximum(gaps - tolerance, 0.0) / length
-    return jnp.sum(jnp.where(loaded, excess**2, 0.0))
+    return jnp.sum(jnp.where(loaded, excess**power, 0.0))
 
 
 def shape_physics(boxes: jnp.ndarray, structure: ContactStructure,

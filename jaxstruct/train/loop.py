@@ -322,7 +322,8 @@ def physics_settings(config: RunConfig, train_trees: list):
                                   max_vertices=p.max_vertices or 12 * max_parts, fraction=p.fraction,
                                   start_step=p.start_step, warmup_steps=p.warmup_steps, host=p.host,
                                   physics=pl.PhysicsConfig(exact=p.exact), reach=p.reach, w_gap=p.w_gap,
-                                  through_encoder=p.through_encoder)
+                                  gap_power=p.gap_power, through_encoder=p.through_encoder,
+                                  clip_grad_norm=p.clip_grad_norm)
 
 
 @functools.lru_cache(maxsize=4)
@@ -336,8 +337,9 @@ def step_functions(model_config, schedule: tuple, weight_decay: float, kl_warmup
     optimizer = make_optimizer(weight_decay=weight_decay, schedule=learning_rate_schedule(*schedule))
     extra = None if physics is None else pl.PhysicsLoss(physics, model_config)
     warmup = (0, 0) if physics is None else (physics.start_step, physics.warmup_steps)
+    clip = 0.0 if physics is None else physics.clip_grad_norm
     train_step = make_train_step(model_config, optimizer, extra_loss=extra, kl_warmup_steps=kl_warmup_steps,
-                                 extra_warmup=warmup)
+                                 extra_warmup=warmup, extra_clip_norm=clip)
     eval_step = make_eval_step(model_config, extra_loss=extra)
     if physics is not None and physics.host == "prepass":
         train_step, eval_step = pl.prepass_train_step(train_step, extra), pl.prepass_eval_step(eval_step, extra)

@@ -90,7 +90,9 @@ class PhysicsLossSettings:
     physics: PhysicsConfig = PhysicsConfig(exact=False)  # the relaxed MOI (``PhysicsTrainConfig.exact``)
     reach: float = 0.0               # > 0: parts this close count as touching, and ...
     w_gap: float = 0.0               # ... the loaded gaps are closed with this weight (module docstring)
+    gap_power: float = 2.0           # the gap term's power of the excess gap (``moi.gap_penalty``)
     through_encoder: bool = False    # the physics gradient reaches the encoder through z (module docstring)
+    clip_grad_norm: float = 0.0      # > 0: the step's gradient norm is clipped to this while the physics is on
 
     def host_contact(self) -> ContactConfig:
         """The tolerances the host finds interfaces with (``reach`` widens them)."""
@@ -247,8 +249,9 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings, inputs=None) 
     metrics = {"moi": moi.astype(jnp.float32), "hover_penalty": hover.astype(jnp.float32),
                "physics_left_out": jnp.sum(real & ~include).astype(jnp.float32)}
     if settings.reach > 0:
-        gaps = jax.vmap(_gap_penalty, in_axes=(0, 0, 0, None, None))(
-            leaves.boxes.astype(jnp.float64), structure, result.compression, physics.contact, settings.physics.contact)
+        gaps = jax.vmap(_gap_penalty, in_axes=(0, 0, 0, None, None, None))(
+            leaves.boxes.astype(jnp.float64), structure, result.compression, physics.contact, settings.physics.contact,
+            settings.gap_power)
         gap = _mean(gaps, include)
         term = term + settings.w_gap * gap
         metrics["gap"] = gap.astype(jnp.float32)
@@ -256,10 +259,10 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings, inputs=None) 
     return term.astype(jnp.float32), metrics
 
 
-def _gap_penalty(boxes, structure, compression, contact, verdict):
+def _gap_penalty(boxes, structure, compression, contact, verdict, power):
     # the scales only normalise: no gradient, or spreading the parts apart would lower the term
     weight, length = jax.lax.stop_gradient(scales(jnp.prod(boxes[:, 3:6], axis=1), boxes[:, :3], structure.part_mask))
-    return gap_penalty(boxes, structure, compression, contact, verdict, weight, length)
+    return gap_penalty(boxes, structure, compression, contact, verdict, weight, length, power)
 
 
 class PhysicsLoss:

@@ -67,6 +67,12 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+def clip_to_norm(tree, norm: jax.Array, limit: jax.Array):
+    """``tree`` scaled by min(1, limit / norm) (``norm``: the tree's global norm; limit may be inf)."""
+    shrink = jnp.minimum(1.0, limit / jnp.maximum(norm, 1e-30))
+    return jax.tree.map(lambda g: (g * shrink).astype(g.dtype), tree)
+
+
 def warmup_scale(step: jax.Array, warmup_steps: int, start_step: int = 0) -> jax.Array:
     """A loss weight's factor at optimizer step ``step``: 0 before ``start_step``, then rising
     linearly to 1 over ``warmup_steps`` steps (1 from ``start_step`` on when 0; 1 throughout
@@ -86,11 +92,14 @@ def step_keys(state: TrainState) -> tuple[jax.Array, jax.Array]:
 
 def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation,
                     extra_loss: ExtraLoss | None = None, kl_warmup_steps: int = 0,
-                    extra_warmup: tuple[int, int] = (0, 0)
+                    extra_warmup: tuple[int, int] = (0, 0), extra_clip_norm: float = 0.0
                     ) -> Callable[[TrainState, TreeBatch], tuple[TrainState, dict[str, jax.Array]]]:
     """``train_step(state, batch, extra_inputs=None) -> (state, metrics)``, jitted
     (``extra_inputs`` is handed to ``extra_loss``; ``extra_warmup`` = (start step, warm-up
-    steps) of its weight, see ``warmup_scale``).
+    steps) of its weight, see ``warmup_scale``). ``extra_clip_norm`` > 0: while the extra term
+    is weighted, a gradient of larger global norm is scaled down to it (a physics term can spike
+    the gradient, and one spike in Adam's second moment slows the later steps; StructureNet clips
+    nothing, nor does this step before the extra term starts).
 
     A non-finite loss or gradient leaves params and optimizer state unchanged and counts in
     ``state.n_skipped``. Metrics: the terms of ``loss_fn`` (and of ``extra_loss``), the
@@ -106,6 +115,9 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
                                          extra_scale)
         finite = jnp.isfinite(loss) & _all_finite(grads)
         safe_grads = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
+        grad_norm = optax.tree.norm(safe_grads)
+        if extra_clip_norm > 0:
+            safe_grads = clip_to_norm(safe_grads, grad_norm, jnp.where(extra_scale > 0, extra_clip_norm, jnp.inf))
         updates, new_opt_state = optimizer.update(safe_grads, state.opt_state, state.params)
         new_params = optax.apply_updates(state.params, updates)
         def keep(new, old):
@@ -115,7 +127,7 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
                            opt_state=jax.tree.map(keep, new_opt_state, state.opt_state),
                            rng=step_keys(state)[0],
                            n_skipped=state.n_skipped + (~finite).astype(jnp.int32))
-        metrics = dict(metrics, grad_norm=optax.tree.norm(safe_grads),
+        metrics = dict(metrics, grad_norm=grad_norm,
                        skipped=(~finite).astype(jnp.int32))
         return state, metrics
 
