@@ -2,7 +2,8 @@
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+# (XLA reads the flags up to the first token without "--": append only "--" flags here.)
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # threaded BLAS thrashes on 2 shared cores
 
