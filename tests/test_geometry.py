@@ -160,3 +160,18 @@ def test_batched_interfaces_equal_one_shape_at_a_time():
         for name in together._fields:
             np.testing.assert_array_equal(getattr(together, name), getattr(alone, name), err_msg=name)
     assert sum(b.n_interfaces for b in batch) > 20 and batch[2].n_interfaces == 1  # the tilted block on the ground
+
+
+def test_hovering_gap_is_the_smallest_gap_from_a_hovering_part_to_the_grounded_ones():
+    from jaxstruct.geometry.interfaces import hovering_gap
+
+    axes = [1, 0, 0, 0, 1, 0]
+    slab = [0, 0.05, 0, 1.0, 0.1, 1.0] + axes  # on the ground, top at 0.1
+    block = [0.2, 0.35, 0, 0.2, 0.2, 0.2] + axes  # bottom at 0.25: 0.15 above the slab
+    far = [0.3, 1.35, 0, 0.2, 0.2, 0.2] + axes  # 1.0 above the block
+    boxes = np.array([slab, block, far])
+    grounded = compute_interfaces(boxes).grounded
+    np.testing.assert_array_equal(grounded, [True, False, False])
+    assert hovering_gap(boxes, grounded) == pytest.approx(0.15, abs=1e-12)
+    assert hovering_gap(boxes[:2], grounded[:2]) == pytest.approx(0.15, abs=1e-12)
+    assert hovering_gap(boxes[:1], compute_interfaces(boxes[:1]).grounded) is None  # it stands

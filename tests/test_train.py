@@ -473,6 +473,7 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
         assert saved[name]["n_samples"] == n_test
         assert sorted(os.listdir(os.path.join(out, name, "samples"))) == [f"object-{i:04d}.json" for i in range(n_test)]
         assert 0 <= saved[name]["hovering_samples"] == sum(details["hovering"]) <= n_test
+        assert [gap is not None for gap in details["hovering_gap"]] == details["hovering"]
         assert saved[name]["median_moi"] == pytest.approx(float(np.median(details["moi"])))
         assert 0 < saved[name]["coverage"] <= 1 and saved[name]["recon_chamfer"] > 0 and saved[name]["train_seconds"] > 0
     assert saved["details"]["physics_curves"]["step"] == [int(r["step"]) for r in rows if r["split"] == "train"]

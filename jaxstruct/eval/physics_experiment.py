@@ -39,7 +39,11 @@ def sample_physics(samples) -> dict:
     moi = np.array([s.moi for s in scores])
     hover = np.array([s.hover_penalty for s in scores])
     hovering = np.array([not s.grounded.all() for s in scores])
+    from jaxstruct.geometry.interfaces import hovering_gap
+
+    gaps = [hovering_gap(s.boxes, s.grounded) for s in scores]
     return {"moi": moi.tolist(), "hover_penalty": hover.tolist(), "hovering": hovering.tolist(),
+            "hovering_gap": gaps,
             "hovering_samples": int(hovering.sum()), "n_samples": len(scores),
             "median_moi": float(np.median(moi)), "mean_moi": float(np.mean(moi)),
             "mean_hover_penalty": float(np.mean(hover))}

@@ -35,7 +35,7 @@ from typing import NamedTuple
 import manifold3d
 import numpy as np
 
-from jaxstruct.geometry.boxes import (BoxFrames, box_frames, corners, face_planes, projection_intervals,
+from jaxstruct.geometry.boxes import (BoxFrames, box_frames, corners, face_planes, projection_intervals, separating_gap,
                                       within_tolerance)
 
 
@@ -98,6 +98,20 @@ def with_ground(frames: BoxFrames, config: ContactConfig) -> BoxFrames:
     under the parts' mean, its top at their lowest point."""
     lowest = corners(frames)[..., 1].min(axis=1)
     return _with_grounds(frames, lowest, _BatchLayout.of([len(frames.centers)]), config)
+
+
+def hovering_gap(boxes: np.ndarray, grounded: np.ndarray, config: ContactConfig = ContactConfig()) -> float | None:
+    """How far a shape's hovering parts are from standing: the smallest SAT gap between a part
+    that is not ``grounded`` (P,) and a grounded part or the ground, for boxes (P, 12); None
+    where every part is grounded. (A gap at or below ``contact_tol`` would have been a contact:
+    hovering shapes have gaps above it, or a part on no face-to-face contact at all.)"""
+    grounded = np.asarray(grounded, bool)
+    if grounded.all():
+        return None
+    frames = with_ground(box_frames(np.asarray(boxes, np.float64)), config)
+    support = np.concatenate([np.flatnonzero(grounded), [len(grounded)]])  # the ground is index P
+    hovering = np.flatnonzero(~grounded)
+    return float(separating_gap(frames, np.repeat(hovering, len(support)), np.tile(support, len(hovering))).min())
 
 
 def compute_interfaces(boxes: np.ndarray, config: ContactConfig = ContactConfig()) -> Interfaces:
