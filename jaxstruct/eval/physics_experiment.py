@@ -34,13 +34,12 @@ def model_configs(config):
 def sample_physics(samples) -> dict:
     """MOI and Hover Penalty of each sample (float64 physics), as lists, and the summary numbers."""
     from jaxstruct import api
+    from jaxstruct.geometry.interfaces import hovering_gap
 
     scores = api.physics(list(samples))
     moi = np.array([s.moi for s in scores])
     hover = np.array([s.hover_penalty for s in scores])
     hovering = np.array([not s.grounded.all() for s in scores])
-    from jaxstruct.geometry.interfaces import hovering_gap
-
     gaps = [hovering_gap(s.boxes, s.grounded) for s in scores]
     return {"moi": moi.tolist(), "hover_penalty": hover.tolist(), "hovering": hovering.tolist(),
             "hovering_gap": gaps,
