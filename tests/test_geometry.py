@@ -175,3 +175,23 @@ def test_hovering_gap_is_the_smallest_gap_from_a_hovering_part_to_the_grounded_o
     assert hovering_gap(boxes, grounded) == pytest.approx(0.15, abs=1e-12)
     assert hovering_gap(boxes[:2], grounded[:2]) == pytest.approx(0.15, abs=1e-12)
     assert hovering_gap(boxes[:1], compute_interfaces(boxes[:1]).grounded) is None  # it stands
+
+
+def test_hovering_bridges_name_each_hovering_cluster_and_its_closest_gap():
+    from jaxstruct.geometry.interfaces import hovering_bridges_batch
+
+    axes = [1, 0, 0, 0, 1, 0]
+    slab = [0, 0.05, 0, 1.0, 0.1, 1.0] + axes  # on the ground, top at 0.1
+    block = [0.2, 0.35, 0, 0.2, 0.2, 0.2] + axes  # 0.15 above the slab
+    on_block = [0.2, 0.5, 0, 0.1, 0.1, 0.1] + axes  # sits on the block: the same cluster, 0.35 above the slab
+    away = [3.0, 0.6, 0, 0.2, 0.2, 0.2] + axes  # beside the slab, bottom 0.5 above the ground: a cluster alone
+    shapes = [np.array([slab, block, on_block, away]), np.array([slab]), np.array([away, slab, block])]
+    many, standing, reordered = hovering_bridges_batch(shapes)
+    assert (list(many.part), list(many.support)) == ([1, 3], [0, 4])  # the ground is index P = 4
+    np.testing.assert_allclose(many.gap, [0.15, 0.5], atol=1e-12)
+    assert len(standing.part) == 0
+    # the same clusters whatever the order, and batched = alone
+    assert sorted(zip(reordered.part, reordered.support)) == [(0, 3), (2, 1)]
+    alone = hovering_bridges_batch([shapes[2]])[0]
+    for name in alone._fields:
+        np.testing.assert_array_equal(getattr(alone, name), getattr(reordered, name), err_msg=name)

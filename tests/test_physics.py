@@ -86,6 +86,37 @@ def test_floating_block_hover_distance_is_exact():
     assert score.moi < 1e-12
 
 
+def test_jax_separating_gaps_match_the_host_and_finite_differences():
+    from jaxstruct.geometry.boxes import corners, separating_gap
+    from jaxstruct.geometry.interfaces import with_ground
+    from jaxstruct.physics.system import separating_gaps
+
+    rng = np.random.default_rng(3)
+    p = 6
+    boxes = np.concatenate([rng.normal(size=(p, 3)), rng.uniform(0.2, 1.0, (p, 3)), rng.normal(size=(p, 6))], axis=1)
+    boxes[1, :3] = boxes[0, :3] + 0.1  # overlapping the first
+    i, j = np.array([0, 1, 2, 3, 4, 5, 0, 2]), np.array([1, 2, 3, 4, 5, 6, 6, 0])  # 6: the ground
+    host = separating_gap(with_ground(box_frames(boxes), ContactConfig()), i, j)
+    mask = jnp.ones(p, bool)
+
+    def gaps(b):
+        return separating_gaps(b, mask, jnp.asarray(i), jnp.asarray(j))
+
+    np.testing.assert_allclose(np.asarray(gaps(jnp.asarray(boxes))), host, rtol=1e-12, atol=1e-12)
+    assert (host > 0).sum() >= 4 and host[0] < 0  # separated pairs and an overlapping one
+    direction = rng.normal(size=boxes.shape)
+    jac = jax.jacfwd(gaps)(jnp.asarray(boxes))
+    along = np.einsum("kpc,pc->k", np.asarray(jac), direction)
+    h = 1e-6
+    central = (np.asarray(gaps(jnp.asarray(boxes + h * direction))) - np.asarray(gaps(jnp.asarray(boxes - h * direction)))) / (2 * h)
+    # the ground's height is held: a gap to it moves with the part's bottom alone
+    bottoms = [corners(box_frames(b))[..., 1].min(axis=1) for b in (boxes + h * direction, boxes - h * direction)]
+    to_ground = j == p
+    central[to_ground] = (bottoms[0] - bottoms[1])[i[to_ground]] / (2 * h)
+    np.testing.assert_allclose(along, central, rtol=1e-5, atol=1e-8)
+    assert np.abs(along).min() > 1e-3
+
+
 def test_hover_penalty_uses_nearest_grounded_part():
     boxes = np.concatenate([slab_on_legs(), floating_block(height=3.0)[1:]])
     (score,) = score_shapes([boxes])

@@ -187,13 +187,14 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
     exact = physics_settings(load_config(None, ["physics.enabled=true", "physics.exact=true"]), trees)
     assert exact.physics.exact is True
     assert (settings.reach, settings.w_gap, settings.through_encoder) == (0.0, 0.0, False)
-    assert (settings.gap_power, settings.clip_grad_norm) == (2.0, 0.0)
+    assert (settings.gap_power, settings.clip_grad_norm, settings.w_hover_gap) == (2.0, 0.0, 0.0)
     assert settings.host_contact() == settings.physics.contact
     gaps = physics_settings(load_config(None, ["physics.enabled=true", "physics.reach=0.08", "physics.w_gap=5",
                                                "physics.through_encoder=true", "physics.decoding=posterior",
-                                               "physics.gap_power=1", "physics.clip_grad_norm=100"]), trees)
+                                               "physics.gap_power=1", "physics.clip_grad_norm=100",
+                                               "physics.w_hover_gap=2"]), trees)
     assert (gaps.reach, gaps.w_gap, gaps.through_encoder, gaps.decoding) == (0.08, 5.0, True, "posterior")
-    assert (gaps.gap_power, gaps.clip_grad_norm) == (1.0, 100.0)
+    assert (gaps.gap_power, gaps.clip_grad_norm, gaps.w_hover_gap) == (1.0, 100.0, 2.0)
     assert (gaps.host_contact().contact_tol, gaps.host_contact().ground_tol) == (0.08, 0.08)
     assert gaps.solved_physics().contact == gaps.host_contact()
     with pytest.raises(ConfigError, match="physics.reach"):
@@ -202,6 +203,8 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
         load_config(None, ["physics.gap_power=3"])
     with pytest.raises(ConfigError, match="physics.clip_grad_norm"):
         load_config(None, ["physics.clip_grad_norm=-1"])
+    with pytest.raises(ConfigError, match="physics.w_hover_gap"):
+        load_config(None, ["physics.w_hover_gap=-1"])
     with pytest.raises(ConfigError, match="physics.exact"):
         load_config(None, ["physics.exact=3"])
     with pytest.raises(ConfigError, match="physics.decoding"):
@@ -259,3 +262,17 @@ def test_gap_term_brings_a_part_within_reach_down_onto_its_support():
     assert float(linear["gap"]) == pytest.approx(n * (0.04 - tol) / float(length), rel=1e-5)
     assert float(linear_grad[0, 3, 1]) == pytest.approx(n / float(length), rel=1e-4)
     assert abs(float(linear_grad[0, 3, 0])) < 1e-6
+    # the hover gap term: one pull a hovering cluster, on its closest gap (the block's 0.04 to
+    # the slab, no reach): (gap - tol) / length, d/d(height) = 1/length, the slab pulled up as much
+    hover_gap = dataclasses.replace(plain, w_moi=0.0, w_hp=0.0, w_hover_gap=1.0)
+    step = step_of(hover_gap)
+    (_, metrics), grad = step(boxes)
+    assert float(metrics["hovering"]) == 1.0
+    assert float(metrics["hover_gap"]) == pytest.approx((0.04 - tol) / float(length), rel=1e-5)
+    np.testing.assert_allclose(np.asarray(grad[0, 3, :3]), [0, 1 / float(length), 0], rtol=1e-4, atol=1e-6)
+    assert float(grad[0, 2, 1]) == pytest.approx(-1 / float(length), rel=1e-4)
+    x = boxes
+    for _ in range(20):
+        (_, metrics), grad = step(x)
+        x = x - 0.005 * grad
+    assert float(metrics["hovering"]) == 0.0 and float(metrics["hover_gap"]) == 0.0

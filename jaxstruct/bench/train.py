@@ -202,17 +202,16 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
 
     leaves = jax.jit(physics.prepass_leaves)(state.params, batch, step_keys(state)[1])
     host = jax.device_get(leaves)
-    interfaces_s = _mean_time(lambda: pl.host_contact_structures(host.boxes, host.mask, host.scored,
-                                                                 settings.max_vertices), steps)
+    interfaces_s = _mean_time(lambda: pl.host_physics(host.boxes, host.mask, host.scored, settings), steps)
     inputs = pl.prepass_inputs(leaves, settings)
     _, _, _, given_step_s = _timed(lambda st, b: with_callback(st, b, inputs), state, batch, steps)
-    solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp[0], settings.physics))
+    solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp.structure, settings.physics))
     solve_s = _mean_time(lambda: solve(leaves, inputs), steps)
     value_and_grad = jax.jit(jax.value_and_grad(
         lambda boxes, lv, inp: pl.physics_term(lv._replace(boxes=boxes), settings, inp)[0]))
     gradient_s = _mean_time(lambda: value_and_grad(leaves.boxes, leaves, inputs), steps) - solve_s
     result = jax.device_get(solve(leaves, inputs))
-    include = np.asarray(host.scored) & np.asarray(inputs[1])
+    include = np.asarray(host.scored) & np.asarray(inputs.fits)
     extra_s = callback_step_s - base_step_s
     device = jax.devices()[0]
     return {
@@ -222,7 +221,7 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
         "max_vertices": settings.max_vertices, "physics_precision": "float64", "model_precision": "float32",
         "scored_shapes": int(include.sum()), "rows": int(len(include)),
         "mean_parts": float(np.asarray(host.mask)[include].sum(axis=1).mean()) if include.any() else 0.0,
-        "mean_vertices": float(np.asarray(inputs[0].mask)[include].sum(axis=1).mean()) if include.any() else 0.0,
+        "mean_vertices": float(np.asarray(inputs.structure.mask)[include].sum(axis=1).mean()) if include.any() else 0.0,
         "mean_newton_steps": float(np.asarray(result.num_steps)[include].mean()) if include.any() else 0.0,
         "moi": float(metrics["moi"]), "hover_penalty": float(metrics["hover_penalty"]),
         "recon_at_timing": float(base_metrics["recon"]),

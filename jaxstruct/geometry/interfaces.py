@@ -100,6 +100,19 @@ def with_ground(frames: BoxFrames, config: ContactConfig) -> BoxFrames:
     return _with_grounds(frames, lowest, _BatchLayout.of([len(frames.centers)]), config)
 
 
+class HoverBridges(NamedTuple):
+    """Where each hovering cluster of one shape is closest to standing (C clusters).
+
+    A cluster is a set of parts connected by contacts (rule 1 of the module docstring) but not
+    to the ground. part (C,) int: its part closest to the support; support (C,) int: the
+    grounded part or the ground (index P) it is closest to; gap (C,) float: their SAT gap.
+    """
+
+    part: np.ndarray
+    support: np.ndarray
+    gap: np.ndarray
+
+
 def hovering_gap(boxes: np.ndarray, grounded: np.ndarray, config: ContactConfig = ContactConfig()) -> float | None:
     """How far a shape's hovering parts are from standing: the smallest SAT gap between a part
     that is not ``grounded`` (P,) and a grounded part or the ground, for boxes (P, 12); None
@@ -112,6 +125,41 @@ def hovering_gap(boxes: np.ndarray, grounded: np.ndarray, config: ContactConfig 
     support = np.concatenate([np.flatnonzero(grounded), [len(grounded)]])  # the ground is index P
     hovering = np.flatnonzero(~grounded)
     return float(separating_gap(frames, np.repeat(hovering, len(support)), np.tile(support, len(hovering))).min())
+
+
+def hovering_bridges_batch(boxes_list: list[np.ndarray], config: ContactConfig = ContactConfig()) -> list[HoverBridges]:
+    """``HoverBridges`` of many shapes (leaf boxes (P_i, 12) each), vectorised over all of them.
+
+    Contacts are the candidate pairs of ``compute_interfaces_batch`` (rule 1: SAT gap within
+    ``contact_tol``, resting within ``ground_tol`` of the lowest point): its ``grounded`` but for
+    a pair whose interface is smaller than ``min_area``.
+    """
+    shapes = [np.asarray(b, dtype=np.float64).reshape(-1, 12) for b in boxes_list]
+    layout = _BatchLayout.of([len(b) for b in shapes])
+    parts = np.concatenate(shapes) if shapes else np.zeros((0, 12))
+    part_frames = box_frames(parts)
+    lowest = corners(part_frames)[..., 1].min(axis=1)
+    frames = _with_grounds(part_frames, lowest, layout, config)
+    pairs = _candidate_pairs(part_frames, lowest, layout, config)
+    shape_of = np.searchsorted(layout.base, pairs[:, 0], side="right") - 1
+    clusters, queries = [], []  # per shape: cluster of each hovering part; (hovering, support) pairs, global
+    for s, (n, base) in enumerate(zip(layout.sizes, layout.base)):
+        labels = _components(pairs[shape_of == s] - base, int(n) + 1)  # the ground is index n
+        hovering = np.flatnonzero(labels[:n] != labels[n])
+        support = np.concatenate([np.flatnonzero(labels[:n] == labels[n]), [n]])
+        clusters.append(labels[hovering])
+        queries.append(np.stack([np.repeat(hovering, len(support)), np.tile(support, len(hovering))], axis=1) + base)
+    query = np.concatenate(queries) if queries else np.zeros((0, 2), np.int64)
+    gaps = separating_gap(frames, query[:, 0], query[:, 1]) if len(query) else np.zeros(0)
+    out, start = [], 0
+    for s, base in enumerate(layout.base):
+        q, g = queries[s] - base, gaps[start:start + len(queries[s])]
+        start += len(queries[s])
+        cluster = np.repeat(clusters[s], len(q) // max(len(clusters[s]), 1))
+        rows = [np.flatnonzero(cluster == c)[np.argmin(g[cluster == c])] for c in np.unique(cluster)]
+        rows = np.asarray(rows, np.int64)
+        out.append(HoverBridges(q[rows, 0], q[rows, 1], g[rows]))
+    return out
 
 
 def compute_interfaces(boxes: np.ndarray, config: ContactConfig = ContactConfig()) -> Interfaces:
@@ -509,9 +557,9 @@ def _assemble(found, n_parts: int) -> Interfaces:
                       np.concatenate(planes), np.concatenate(cols[10]), grounded)
 
 
-def _grounded(contacts: list[tuple[int, int]], n_parts: int) -> np.ndarray:
-    """Parts connected to the ground (index n_parts) through contacts: (P,) bool."""
-    parent = list(range(n_parts + 1))
+def _components(contacts, n: int) -> np.ndarray:
+    """Connected-component label of each of n nodes under the contact pairs (M, 2): (n,) int."""
+    parent = list(range(n))
 
     def find(x):
         while parent[x] != x:
@@ -520,9 +568,14 @@ def _grounded(contacts: list[tuple[int, int]], n_parts: int) -> np.ndarray:
         return x
 
     for a, b in contacts:
-        parent[find(a)] = find(b)
-    root = find(n_parts)
-    return np.array([find(i) == root for i in range(n_parts)], dtype=bool)
+        parent[find(int(a))] = find(int(b))
+    return np.array([find(i) for i in range(n)], dtype=np.int64)
+
+
+def _grounded(contacts: list[tuple[int, int]], n_parts: int) -> np.ndarray:
+    """Parts connected to the ground (index n_parts) through contacts: (P,) bool."""
+    labels = _components(contacts, n_parts + 1)
+    return labels[:n_parts] == labels[n_parts]
 
 
 def vertex_normals(boxes: np.ndarray, interfaces: Interfaces, config: ContactConfig = ContactConfig()) -> np.ndarray:

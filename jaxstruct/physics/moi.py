@@ -22,7 +22,7 @@ from jaxstruct.physics.force_model import ForceSystem
 from jaxstruct.physics.solver import (BatchSchedule, DualProblem, DualSolution, Relaxation, contact_wrenches,
                                       dual_objective, dual_problem, polish_dual, primal_from_dual, solve_dual,
                                       solve_dual_batch)
-from jaxstruct.physics.system import ContactStructure, force_system, vertex_gaps
+from jaxstruct.physics.system import BridgeSlots, ContactStructure, force_system, separating_gaps, vertex_gaps
 
 # a vertex carrying more compression than this times the total weight holds its gap's parts up
 LOADED = 1e-6
@@ -95,6 +95,20 @@ def gap_penalty(boxes: jnp.ndarray, structure: ContactStructure, compression: jn
     tolerance = 0.5 * jnp.where(to_ground, verdict.ground_tol, verdict.contact_tol)
     excess = jnp.maximum(gaps - tolerance, 0.0) / length
     return jnp.sum(jnp.where(loaded, excess**power, 0.0))
+
+
+def hover_gap_penalty(boxes: jnp.ndarray, part_mask: jnp.ndarray, bridges: BridgeSlots, verdict: ContactConfig,
+                      length: jnp.ndarray) -> jnp.ndarray:
+    """Sum over the hovering clusters of (gap - tol)_+ / length, the SAT gap between each
+    cluster's part and the support it is closest to (``geometry.interfaces.hovering_bridges_batch``,
+    found with ``verdict``'s tolerances): boxes (P, 12) → (). The gap is closed to half of
+    ``verdict``'s ``contact_tol`` (``ground_tol`` to the ground), inside what counts as contact.
+    Linear, so it pulls as hard just over the tolerance as far from it: one term a cluster, on
+    the one gap that decides whether it stands (where ``gap_penalty`` pulls every loaded vertex)."""
+    gaps = separating_gaps(boxes, part_mask, bridges.part, bridges.support, verdict)
+    to_ground = bridges.support == part_mask.shape[0]
+    tolerance = 0.5 * jnp.where(to_ground, verdict.ground_tol, verdict.contact_tol)
+    return jnp.sum(jnp.where(bridges.mask, jnp.maximum(gaps - tolerance, 0.0), 0.0)) / length
 
 
 def shape_physics(boxes: jnp.ndarray, structure: ContactStructure,

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.frames import box_rotations_jax
-from jaxstruct.geometry.interfaces import ContactConfig, Interfaces, compute_interfaces
+from jaxstruct.geometry.interfaces import ContactConfig, HoverBridges, Interfaces, compute_interfaces
 from jaxstruct.physics.force_model import ForceSystem
 
 
@@ -89,6 +89,23 @@ def per_part(x: np.ndarray, n_parts: int, fill) -> np.ndarray:
     return out
 
 
+class BridgeSlots(NamedTuple):
+    """``HoverBridges`` padded to P slots (a shape has at most P hovering clusters), ground =
+    index P: part, support (P,) int32; mask (P,) bool, a real cluster."""
+
+    part: jnp.ndarray
+    support: jnp.ndarray
+    mask: jnp.ndarray
+
+
+def pad_bridges(bridges: HoverBridges, n_shape_parts: int, n_parts: int) -> BridgeSlots:
+    """Host bridges of a shape with ``n_shape_parts`` parts → padded numpy ``BridgeSlots``."""
+    c = len(bridges.part)
+    support = np.where(bridges.support == n_shape_parts, n_parts, bridges.support)
+    return BridgeSlots(per_part(bridges.part.astype(np.int32), n_parts, 0),
+                       per_part(support.astype(np.int32), n_parts, n_parts), per_part(np.ones(c, bool), n_parts, False))
+
+
 # the box that pads a shape's parts: at the origin, unit size, axis-aligned
 UNIT_BOX = np.array([0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 1, 0], dtype=np.float64)
 
@@ -151,6 +168,25 @@ def _along_normal(centers, half, axes, s: ContactStructure):
     ``(lo, hi)`` of its owner and of its other box on it."""
     u = jnp.take_along_axis(axes[s.owner], s.axis[:, None, None], axis=2)[..., 0]
     return u, _interval(centers, half, axes, s.owner, u), _interval(centers, half, axes, s.other, u)
+
+
+def separating_gaps(boxes: jnp.ndarray, part_mask: jnp.ndarray, i: jnp.ndarray, j: jnp.ndarray,
+                    config: ContactConfig = ContactConfig()) -> jnp.ndarray:
+    """(K,) largest gap between boxes i and j (K,) int over the 15 SAT axes, negative where they
+    overlap (twin of ``geometry.boxes.separating_gap``); index P is the ground, whose height is
+    held as in ``vertex_gaps``. Differentiable almost everywhere (through the axis that separates most)."""
+    centers, half, axes = with_ground(boxes, part_mask, config)
+    centers = centers.at[-1].set(jax.lax.stop_gradient(centers[-1]))
+    a_dirs, b_dirs = jnp.swapaxes(axes[i], 1, 2), jnp.swapaxes(axes[j], 1, 2)  # (K, 3, 3) rows are axes
+    cross = jnp.cross(a_dirs[:, :, None, :], b_dirs[:, None, :, :]).reshape(-1, 9, 3)
+    directions = jnp.concatenate([a_dirs, b_dirs, cross], axis=1)  # (K, 15, 3)
+    norms = jnp.sqrt(jnp.maximum(jnp.sum(directions**2, axis=-1, keepdims=True), 1e-30))
+    valid = norms[..., 0] > 1e-9  # parallel edges give no cross axis
+    directions = directions / jnp.where(valid[..., None], norms, 1.0)
+    dist = jnp.abs(jnp.einsum("kai,ki->ka", directions, centers[j] - centers[i]))
+    r_i = jnp.sum(half[i][:, None, :] * jnp.abs(jnp.einsum("kai,kil->kal", directions, axes[i])), axis=-1)
+    r_j = jnp.sum(half[j][:, None, :] * jnp.abs(jnp.einsum("kai,kil->kal", directions, axes[j])), axis=-1)
+    return jnp.max(jnp.where(valid, dist - r_i - r_j, -jnp.inf), axis=1)
 
 
 def vertex_gaps(boxes: jnp.ndarray, structure: ContactStructure, config: ContactConfig = ContactConfig()) -> jnp.ndarray:

@@ -33,6 +33,13 @@ counted as touching, and the term gains ``w_gap`` times the gap penalty of the l
 nothing (an arm just above the seat) down onto another; the Hover Penalty's pull toward the
 nearest grounded centroid is mostly sideways.
 
+``w_hover_gap`` > 0: the term gains ``w_hover_gap`` times the mean over shapes of the hover
+gap penalty (``physics.moi.hover_gap_penalty``): for each cluster of parts that hovers by the
+verdict's tolerances (``physics.contact``, not ``reach``'s, so what the experiment counts as
+hovering), the SAT gap from its closest part to the closest grounded part or the ground,
+pulled linearly. ``reach`` counts such a part as touching and ``w_gap`` pulls every loaded
+vertex of it; this pulls the one gap that decides whether the cluster stands.
+
 The interfaces are discrete (which box faces bound each interface polygon), so holding them
 fixed is exact almost everywhere: the gradient is that of the MOI with the contact structure
 of the current boxes, through the solver's implicit differentiation.
@@ -59,14 +66,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.data.batch import TreeBatch
-from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces_batch
+from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces_batch, hovering_bridges_batch
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch, TeacherForced
-from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics, gap_penalty
+from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics, gap_penalty, hover_gap_penalty
 from jaxstruct.physics.solver.problem import scales
 from jaxstruct.physics.pipeline import bucket_for
-from jaxstruct.physics.system import UNIT_BOX, ContactStructure, empty_structure, pad_structure
+from jaxstruct.physics.system import UNIT_BOX, BridgeSlots, ContactStructure, empty_structure, pad_bridges, pad_structure
 
 DECODINGS = ("teacher_forced", "posterior", "prior", "both")
 HOST_MODES = ("callback", "prepass")
@@ -93,6 +100,7 @@ class PhysicsLossSettings:
     gap_power: float = 2.0           # the gap term's power of the excess gap (``moi.gap_penalty``)
     through_encoder: bool = False    # the physics gradient reaches the encoder through z (module docstring)
     clip_grad_norm: float = 0.0      # > 0: the step's gradient norm is clipped to this while the physics is on
+    w_hover_gap: float = 0.0         # each hovering cluster's closest gap is closed with this weight (module docstring)
 
     def host_contact(self) -> ContactConfig:
         """The tolerances the host finds interfaces with (``reach`` widens them)."""
@@ -196,6 +204,39 @@ def host_contact_structures(boxes: np.ndarray, mask: np.ndarray, scored: np.ndar
     return ContactStructure(*(np.stack(field) for field in zip(*rows))), fits
 
 
+class HostPhysics(NamedTuple):
+    """What the host gives the physics of R shapes (a leading R axis): structure, the
+    interfaces (``reach``'s tolerances); fits (R,) bool, it fits ``max_vertices``; bridges,
+    each hovering cluster's closest gap (the verdict's tolerances); hovering (R,) bool, the
+    shape has a hovering part by the verdict's tolerances."""
+
+    structure: ContactStructure
+    fits: Any
+    bridges: BridgeSlots
+    hovering: Any
+
+
+def host_bridges(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray,
+                 verdict: ContactConfig) -> tuple[BridgeSlots, np.ndarray]:
+    """Each scored shape's hovering clusters and their closest gaps (numpy in, numpy out):
+    boxes (R, P, 12), mask (R, P), scored (R,) → (BridgeSlots with a leading R axis, hovering (R,))."""
+    r, p = mask.shape
+    scored_rows = np.flatnonzero(scored)
+    found = dict(zip(scored_rows, hovering_bridges_batch([np.asarray(boxes[i][mask[i]], np.float64)
+                                                          for i in scored_rows], verdict)))
+    empty = pad_bridges(hovering_bridges_batch([np.zeros((0, 12))])[0], 0, p)
+    rows = [pad_bridges(found[i], int(mask[i].sum()), p) if i in found else empty for i in range(r)]
+    slots = BridgeSlots(*(np.stack(field) for field in zip(*rows)))
+    return slots, np.any(slots.mask, axis=1)
+
+
+def host_physics(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray, settings: "PhysicsLossSettings") -> HostPhysics:
+    """``HostPhysics`` of R shapes: interfaces with ``reach``'s tolerances, bridges with the verdict's."""
+    structure, fits = host_contact_structures(boxes, mask, scored, settings.max_vertices, settings.host_contact())
+    bridges, hovering = host_bridges(boxes, mask, scored, settings.physics.contact)
+    return HostPhysics(structure, fits, bridges, hovering)
+
+
 def _structure_shapes(r: int, p: int, v: int):
     def spec(shape, dtype):
         return jax.ShapeDtypeStruct(shape, dtype)
@@ -209,17 +250,22 @@ def _structure_shapes(r: int, p: int, v: int):
             spec((r,), np.bool_))
 
 
-def contact_structures_callback(leaves: LeafBoxes, settings: PhysicsLossSettings):
-    """``host_contact_structures`` called from inside a jitted function (no gradient flows
-    into the host; the structure is discrete)."""
+def _host_physics_shapes(r: int, p: int, v: int) -> HostPhysics:
+    structure, fits = _structure_shapes(r, p, v)
+    slot = jax.ShapeDtypeStruct((r, p), np.int32)
+    return HostPhysics(structure, fits, BridgeSlots(slot, slot, jax.ShapeDtypeStruct((r, p), np.bool_)),
+                       jax.ShapeDtypeStruct((r,), np.bool_))
+
+
+def host_physics_callback(leaves: LeafBoxes, settings: PhysicsLossSettings) -> HostPhysics:
+    """``host_physics`` called from inside a jitted function (no gradient flows into the host;
+    what it finds is discrete)."""
     r, p = leaves.mask.shape
-    contact = settings.host_contact()
 
     def host(boxes, mask, scored):
-        return host_contact_structures(np.asarray(boxes), np.asarray(mask), np.asarray(scored),
-                                       settings.max_vertices, contact)
+        return host_physics(np.asarray(boxes), np.asarray(mask), np.asarray(scored), settings)
 
-    return jax.pure_callback(host, _structure_shapes(r, p, settings.max_vertices),
+    return jax.pure_callback(host, _host_physics_shapes(r, p, settings.max_vertices),
                              jax.lax.stop_gradient(leaves.boxes), leaves.mask, leaves.scored)
 
 
@@ -234,12 +280,15 @@ def _mean(values: jax.Array, include: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(include, values, 0.0)) / jnp.maximum(jnp.sum(include), 1)
 
 
-def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings, inputs=None) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """``(w_moi · mean MOI + w_hp · mean HP [+ w_gap · mean gap penalty], metrics)`` over the
-    scored shapes of ``leaves``, with ``reach``'s tolerances where it is set (the logged ``moi``
-    and ``hover_penalty`` are then those of the shapes with their gaps closed); ``inputs`` =
-    ``(structure, fits)`` from a pre-pass, or None to call the host from here."""
-    structure, fits = contact_structures_callback(leaves, settings) if inputs is None else inputs
+def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings,
+                 inputs: HostPhysics | None = None) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """``(w_moi · mean MOI + w_hp · mean HP [+ w_gap · mean gap penalty] [+ w_hover_gap · mean
+    hover gap penalty], metrics)`` over the scored shapes of ``leaves``, with ``reach``'s
+    tolerances where it is set (the logged ``moi`` and ``hover_penalty`` are then those of the
+    shapes with their gaps closed; ``hovering``, the share of them with a hovering part, is by
+    the verdict's); ``inputs`` = ``HostPhysics`` from a pre-pass, or None to call the host from here."""
+    host = host_physics_callback(leaves, settings) if inputs is None else inputs
+    structure, fits = host.structure, host.fits
     physics = settings.solved_physics()
     result = physics_results(leaves, structure, physics)
     include = leaves.scored & fits
@@ -247,6 +296,7 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings, inputs=None) 
     term = settings.w_moi * moi + settings.w_hp * hover
     real = jnp.any(leaves.mask, axis=1)
     metrics = {"moi": moi.astype(jnp.float32), "hover_penalty": hover.astype(jnp.float32),
+               "hovering": _mean(host.hovering.astype(jnp.float32), include).astype(jnp.float32),
                "physics_left_out": jnp.sum(real & ~include).astype(jnp.float32)}
     if settings.reach > 0:
         gaps = jax.vmap(_gap_penalty, in_axes=(0, 0, 0, None, None, None))(
@@ -255,6 +305,12 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings, inputs=None) 
         gap = _mean(gaps, include)
         term = term + settings.w_gap * gap
         metrics["gap"] = gap.astype(jnp.float32)
+    if settings.w_hover_gap > 0:
+        hover_gaps = jax.vmap(_hover_gap_penalty, in_axes=(0, 0, 0, None))(
+            leaves.boxes.astype(jnp.float64), leaves.mask, host.bridges, settings.physics.contact)
+        hover_gap = _mean(hover_gaps, include)
+        term = term + settings.w_hover_gap * hover_gap
+        metrics["hover_gap"] = hover_gap.astype(jnp.float32)
     metrics["physics"] = term.astype(jnp.float32)
     return term.astype(jnp.float32), metrics
 
@@ -263,6 +319,12 @@ def _gap_penalty(boxes, structure, compression, contact, verdict, power):
     # the scales only normalise: no gradient, or spreading the parts apart would lower the term
     weight, length = jax.lax.stop_gradient(scales(jnp.prod(boxes[:, 3:6], axis=1), boxes[:, :3], structure.part_mask))
     return gap_penalty(boxes, structure, compression, contact, verdict, weight, length, power)
+
+
+def _hover_gap_penalty(boxes, part_mask, bridges, verdict):
+    centers = boxes[:, :3]
+    _, length = jax.lax.stop_gradient(scales(jnp.prod(boxes[:, 3:6], axis=1), centers, part_mask))
+    return hover_gap_penalty(boxes, part_mask, bridges, verdict, length)
 
 
 class PhysicsLoss:
@@ -313,12 +375,10 @@ class PhysicsLoss:
         return self.leaves(params, batch, vae.forward(params, batch, key, self.model_config), key)
 
 
-def prepass_inputs(leaves: LeafBoxes, settings: PhysicsLossSettings):
-    """Host structures for the leaves of a pre-pass: ``(structure, fits)`` as device arrays."""
+def prepass_inputs(leaves: LeafBoxes, settings: PhysicsLossSettings) -> HostPhysics:
+    """``HostPhysics`` for the leaves of a pre-pass, as device arrays."""
     host = jax.device_get(leaves)
-    structure, fits = host_contact_structures(host.boxes, host.mask, host.scored, settings.max_vertices,
-                                              settings.host_contact())
-    return jax.tree.map(jnp.asarray, structure), jnp.asarray(fits)
+    return jax.tree.map(jnp.asarray, host_physics(host.boxes, host.mask, host.scored, settings))
 
 
 def prepass_train_step(train_step, physics: PhysicsLoss):
