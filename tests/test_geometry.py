@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jaxstruct.geometry.boxes import box_frames, candidate_pairs, corners, separating_gap
-from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces, vertex_normals
+from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces, compute_interfaces_batch, vertex_normals
 from jaxstruct.shape import make_box
 from shapes import box_solid, polygon_area, random_rotation, rot_z, section_polygon
 
@@ -144,7 +144,6 @@ def test_interface_polygons_equal_the_section_of_the_3d_boolean_intersection():
 
 def test_batched_interfaces_equal_one_shape_at_a_time():
     from jaxstruct.data.synth import generate_chair
-    from jaxstruct.geometry.interfaces import compute_interfaces_batch
     from jaxstruct.shape import leaf_boxes
 
     rng = np.random.default_rng(3)
@@ -195,3 +194,4 @@ def test_hovering_bridges_name_each_hovering_cluster_and_its_closest_gap():
     alone = hovering_bridges_batch([shapes[2]])[0]
     for name in alone._fields:
         np.testing.assert_array_equal(getattr(alone, name), getattr(reordered, name), err_msg=name)
+    assert hovering_bridges_batch([]) == [] and compute_interfaces_batch([]) == []  # a batch with no scored shape

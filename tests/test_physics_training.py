@@ -213,6 +213,17 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
         load_config(None, ["physics.fraction=0"])
 
 
+def test_host_bridges_of_a_batch_with_no_scored_shape_are_empty():
+    boxes = np.tile(UNIT_BOX, (3, 4, 1))
+    slots, hovering = pl.host_bridges(boxes, np.ones((3, 4), bool), np.zeros(3, bool), SETTINGS.physics.contact)
+    assert slots.part.shape == (3, 4) and not slots.mask.any() and not hovering.any()
+    stacked = np.stack([UNIT_BOX, UNIT_BOX + np.r_[0, 3.0, 0, np.zeros(9)]])  # the second 2.0 above the first
+    slots, hovering = pl.host_bridges(np.stack([stacked, stacked]), np.ones((2, 2), bool), np.array([False, True]),
+                                      SETTINGS.physics.contact)
+    assert list(hovering) == [False, True] and slots.mask.sum() == 1
+    assert (slots.part[1, 0], slots.support[1, 0]) == (1, 0)
+
+
 def test_fraction_scores_a_random_subset_of_rows(config, batch, params):
     loss = pl.PhysicsLoss(dataclasses.replace(SETTINGS, fraction=0.5), config)
     forward = vae.forward(params, batch, KEY, config)

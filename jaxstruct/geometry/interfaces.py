@@ -213,8 +213,8 @@ class _BatchLayout(NamedTuple):
     @classmethod
     def of(cls, sizes) -> "_BatchLayout":
         sizes = np.asarray(sizes, np.int64).reshape(-1)
-        base = np.concatenate([[0], np.cumsum(sizes + 1)[:-1]]).astype(np.int64)
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        base = (np.cumsum(sizes + 1) - (sizes + 1)).astype(np.int64)  # empty for no shape
+        starts = (np.cumsum(sizes) - sizes).astype(np.int64)
         shape_id = np.repeat(np.arange(len(sizes)), sizes)
         part_index = base[shape_id] + np.arange(int(sizes.sum())) - starts[shape_id]
         return cls(sizes, base, starts, shape_id, part_index)
