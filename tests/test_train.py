@@ -444,7 +444,9 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
 
     out, config, saved = tiny_experiment
     all_rows = metrics_rows(os.path.join(out, "physics"), drop=())
-    assert set(EXPECTED_COLUMNS) | {"moi", "hover_penalty", "physics", "physics_left_out"} == set(all_rows[0])
+    assert set(EXPECTED_COLUMNS) | {"moi", "hover_penalty", "hovering", "physics", "physics_left_out"} == set(all_rows[0])
+    shares = [float(r["hovering"]) for r in all_rows if r["hovering"] != ""]
+    assert shares and all(0.0 <= x <= 1.0 for x in shares)  # the share of the scored shapes that hover
     # forked from the baseline's checkpoint at physics.start_step: its rows up to there, then its own
     with open(os.path.join(out, "physics", FORK_FILE), encoding="utf-8") as f:
         fork = json.load(f)
