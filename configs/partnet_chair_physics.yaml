@@ -1,7 +1,7 @@
 # StructureNet's box VAE on PartNet chairs with MOI + Hover Penalty in the loss, on every shape
 # of every batch, with the quick chairs' measured recipe (README, "The physics experiment"):
 #   jaxstruct experiment physics --config partnet_chair_physics --out runs/exp_partnet data.dir=/path/to/partnetdata/chair_hier
-# The paper's setting: physics.w_hp=1.0 physics.reach=0 physics.w_gap=0 physics.decoding=teacher_forced
+# The paper's setting: physics.w_hp=1.0 physics.reach=0 physics.w_gap=0 physics.w_hover_gap=0 physics.decoding=teacher_forced
 # physics.start_step=0
 extends: partnet_chair
 
@@ -11,6 +11,7 @@ physics:
   w_hp: 0.1
   reach: 0.08
   w_gap: 0.5
+  w_hover_gap: 1.0
   decoding: posterior
   start_step: 24000          # a checkpoint of the baseline (every 500 steps), about 85 % of its 200 epochs
   warmup_steps: 500

@@ -2,7 +2,7 @@
 # the README's physics experiment:
 #   jaxstruct experiment physics --config quick_chair_physics --out runs/exp_quick
 # Everything else is configs/quick_chair.yaml. The paper's setting is one override away:
-#   physics.w_hp=1.0 physics.reach=0 physics.w_gap=0 physics.decoding=teacher_forced
+#   physics.w_hp=1.0 physics.reach=0 physics.w_gap=0 physics.w_hover_gap=0 physics.decoding=teacher_forced
 #   physics.start_step=250 physics.warmup_steps=250
 extends: quick_chair
 
@@ -14,6 +14,7 @@ physics:
   w_hp: 0.1
   reach: 0.08                # parts this close count as touching, and their loaded gaps ...
   w_gap: 0.5                 # ... are closed (the repair's gap term; 10 wrecked the reconstruction)
+  w_hover_gap: 1.0           # each hovering cluster's closest gap pulled shut (README: hovering 82 -> 29 of 97)
   decoding: posterior        # free decodings of the posterior samples: what the fitted prior samples
   max_parts: 0               # 0: the largest training chair's leaf count, bucketed (8, 12, 16, 24, ...)
   max_vertices: 0            # 0: 12 interface vertices per part; larger shapes are left out and counted

@@ -103,6 +103,7 @@ def test_physics_configs_extend_their_base_and_turn_physics_on():
         # the measured recipe (README): the paper's MOI weight, HP at 0.1, gaps within reach closed
         assert (on.physics.w_moi, on.physics.w_hp, on.physics.fraction) == (1.0, 0.1, 1.0)
         assert (on.physics.reach, on.physics.w_gap, on.physics.decoding) == (0.08, 0.5, "posterior")
+        assert on.physics.w_hover_gap == 1.0  # each hovering cluster's closest gap closed (README)
         assert on.physics.start_step % on.train.checkpoint_every == 0  # the experiment forks there
         assert (on.data, on.model, on.train) == (off.data, off.model, off.train)
 
