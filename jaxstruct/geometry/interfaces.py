@@ -123,8 +123,13 @@ def hovering_gap(boxes: np.ndarray, grounded: np.ndarray, config: ContactConfig 
         return None
     frames = with_ground(box_frames(np.asarray(boxes, np.float64)), config)
     support = np.concatenate([np.flatnonzero(grounded), [len(grounded)]])  # the ground is index P
-    hovering = np.flatnonzero(~grounded)
-    return float(separating_gap(frames, np.repeat(hovering, len(support)), np.tile(support, len(hovering))).min())
+    pairs = _hovering_support_pairs(np.flatnonzero(~grounded), support)
+    return float(separating_gap(frames, pairs[:, 0], pairs[:, 1]).min())
+
+
+def _hovering_support_pairs(hovering: np.ndarray, support: np.ndarray) -> np.ndarray:
+    """Every (hovering part, support) pair: (len(hovering) · len(support), 2), hovering-major."""
+    return np.stack([np.repeat(hovering, len(support)), np.tile(support, len(hovering))], axis=1)
 
 
 def hovering_bridges_batch(boxes_list: list[np.ndarray], config: ContactConfig = ContactConfig()) -> list[HoverBridges]:
@@ -142,22 +147,19 @@ def hovering_bridges_batch(boxes_list: list[np.ndarray], config: ContactConfig =
     frames = _with_grounds(part_frames, lowest, layout, config)
     pairs = _candidate_pairs(part_frames, lowest, layout, config)
     shape_of = np.searchsorted(layout.base, pairs[:, 0], side="right") - 1
-    clusters, queries = [], []  # per shape: cluster of each hovering part; (hovering, support) pairs, global
+    queries, clusters = [], []  # per shape: its (hovering part, support) pairs, local; each pair's cluster
     for s, (n, base) in enumerate(zip(layout.sizes, layout.base)):
         labels = _components(pairs[shape_of == s] - base, int(n) + 1)  # the ground is index n
         hovering = np.flatnonzero(labels[:n] != labels[n])
         support = np.concatenate([np.flatnonzero(labels[:n] == labels[n]), [n]])
-        clusters.append(labels[hovering])
-        queries.append(np.stack([np.repeat(hovering, len(support)), np.tile(support, len(hovering))], axis=1) + base)
-    query = np.concatenate(queries) if queries else np.zeros((0, 2), np.int64)
-    gaps = separating_gap(frames, query[:, 0], query[:, 1]) if len(query) else np.zeros(0)
-    out, start = [], 0
-    for s, base in enumerate(layout.base):
-        q, g = queries[s] - base, gaps[start:start + len(queries[s])]
-        start += len(queries[s])
-        cluster = np.repeat(clusters[s], len(q) // max(len(clusters[s]), 1))
-        rows = [np.flatnonzero(cluster == c)[np.argmin(g[cluster == c])] for c in np.unique(cluster)]
-        rows = np.asarray(rows, np.int64)
+        queries.append(_hovering_support_pairs(hovering, support))
+        clusters.append(np.repeat(labels[hovering], len(support)))
+    query = np.concatenate([q + base for q, base in zip(queries, layout.base)]) if queries else np.zeros((0, 2), np.int64)
+    gaps = np.split(separating_gap(frames, query[:, 0], query[:, 1]) if len(query) else np.zeros(0),
+                    np.cumsum([len(q) for q in queries])[:-1])
+    out = []
+    for q, cluster, g in zip(queries, clusters, gaps):
+        rows = np.array([np.flatnonzero(cluster == c)[np.argmin(g[cluster == c])] for c in np.unique(cluster)], np.int64)
         out.append(HoverBridges(q[rows, 0], q[rows, 1], g[rows]))
     return out
 

@@ -66,7 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.data.batch import TreeBatch
-from jaxstruct.geometry.interfaces import ContactConfig, compute_interfaces_batch, hovering_bridges_batch
+from jaxstruct.geometry.interfaces import ContactConfig, HoverBridges, compute_interfaces_batch, hovering_bridges_batch
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch, TeacherForced
@@ -224,7 +224,7 @@ def host_bridges(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray,
     scored_rows = np.flatnonzero(scored)
     found = dict(zip(scored_rows, hovering_bridges_batch([np.asarray(boxes[i][mask[i]], np.float64)
                                                           for i in scored_rows], verdict)))
-    empty = pad_bridges(hovering_bridges_batch([np.zeros((0, 12))])[0], 0, p)
+    empty = pad_bridges(HoverBridges(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)), 0, p)
     rows = [pad_bridges(found[i], int(mask[i].sum()), p) if i in found else empty for i in range(r)]
     slots = BridgeSlots(*(np.stack(field) for field in zip(*rows)))
     return slots, np.any(slots.mask, axis=1)
@@ -315,16 +315,18 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings,
     return term.astype(jnp.float32), metrics
 
 
+def _held_scales(boxes, part_mask):
+    # the scales only normalise: no gradient, or spreading the parts apart would lower the terms
+    return jax.lax.stop_gradient(scales(jnp.prod(boxes[:, 3:6], axis=1), boxes[:, :3], part_mask))
+
+
 def _gap_penalty(boxes, structure, compression, contact, verdict, power):
-    # the scales only normalise: no gradient, or spreading the parts apart would lower the term
-    weight, length = jax.lax.stop_gradient(scales(jnp.prod(boxes[:, 3:6], axis=1), boxes[:, :3], structure.part_mask))
+    weight, length = _held_scales(boxes, structure.part_mask)
     return gap_penalty(boxes, structure, compression, contact, verdict, weight, length, power)
 
 
 def _hover_gap_penalty(boxes, part_mask, bridges, verdict):
-    centers = boxes[:, :3]
-    _, length = jax.lax.stop_gradient(scales(jnp.prod(boxes[:, 3:6], axis=1), centers, part_mask))
-    return hover_gap_penalty(boxes, part_mask, bridges, verdict, length)
+    return hover_gap_penalty(boxes, part_mask, bridges, verdict, _held_scales(boxes, part_mask)[1])
 
 
 class PhysicsLoss:
