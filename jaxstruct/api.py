@@ -201,6 +201,11 @@ class Model:
         """The checkpoint directory the parameters came from."""
         return self.trained.checkpoint
 
+    @property
+    def averaged(self) -> bool:
+        """Whether the parameters are the run's average (``train.ema_decay``), not the trained ones."""
+        return self.trained.averaged
+
     def sample(self, n: int, seed: int = 0, prior: str | None = None) -> list[Node]:
         """``n`` shapes decoded from latents drawn with ``seed``: ``prior`` ``"standard"`` is
         z ~ N(0, I), ``"fitted"`` the Gaussian fitted to the training shapes' posteriors (None:
@@ -248,12 +253,13 @@ class Model:
         return interpolate_trees(self.trained, as_shape(a), as_shape(b), int(steps))
 
 
-def load_model(run_dir: str | os.PathLike) -> Model:
-    """The newest checkpoint of a run directory (or a given checkpoint directory)."""
+def load_model(run_dir: str | os.PathLike, average: bool = True) -> Model:
+    """The newest checkpoint of a run directory (or a given checkpoint directory); with
+    ``average`` its parameter average where the run keeps one (``train.ema_decay`` > 0)."""
     from jaxstruct.train.inference import load_trained
 
     use_compile_cache()
-    return Model(load_trained(os.fspath(run_dir)))
+    return Model(load_trained(os.fspath(run_dir), average=average))
 
 
 # ----------------------------------------------------------------------------- configs and training

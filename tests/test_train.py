@@ -162,6 +162,7 @@ def test_config_file_errors_name_the_file_and_key(tmp_path, text, expected):
     ("model.encoder_init=xavier", "'model.encoder_init' must be one of he, torch"),
     ("train.kl_warmup_steps=-1", "'train.kl_warmup_steps' must be non-negative"),
     ("model.posterior_logvar_init=-50", "'model.posterior_logvar_init' must be null or a number in [-20, 5]"),
+    ("train.ema_decay=1", "'train.ema_decay' must be in [0, 1) (0: off)"),
 ])
 def test_override_errors_name_the_override(override, expected):
     with pytest.raises(ConfigError) as info:
@@ -551,6 +552,67 @@ def test_run_directory_mistakes(reference_run, tiny_config):
     changed = replace(tiny_config, train=replace(tiny_config.train, lr=0.5))
     with pytest.raises(TrainError, match="differs .* in train.lr"):
         train(changed, run_dir, resume=True)
+
+
+def test_parameter_average_follows_its_recurrence_leaves_training_alone_and_is_what_sampling_uses(
+        reference_run, tiny_config, tmp_path):
+    """``train.ema_decay``: a checkpoint every step shows the average's recurrence exactly
+    (``ema_k = d ema_(k-1) + (1 - d) params_k`` from ``ema_0 = params_0``); the parameters are the
+    reference run's bit for bit; a killed and resumed run ends with the same average; the loaded
+    model samples with the average unless asked for the trained parameters."""
+    from dataclasses import replace
+
+    import jax
+
+    import jaxstruct as js
+    from jaxstruct.train.inference import FITTED_PRIOR_FILE, FITTED_PRIOR_FILE_AVERAGED
+    from jaxstruct.train.loop import TrainError, train
+    from jaxstruct.train.step import init_train_state, make_optimizer
+
+    decay = 0.75
+    config = replace(tiny_config, train=replace(tiny_config.train, ema_decay=decay))
+    every_step = replace(config, train=replace(config.train, checkpoint_every=1, keep_checkpoints=0))
+    run_dir = str(tmp_path / "ema")
+    train(every_step, run_dir)
+    states = [ckpt.load_pytree(path)[0] for _, path in ckpt.list_checkpoints(run_dir)]
+    assert [int(s["step"]) for s in states] == list(range(1, 11))
+    initial = init_train_state(jax.random.key(config.train.seed), config.model, make_optimizer()).params
+    expected = jax.tree.map(lambda p: np.asarray(p, np.float64), initial)
+    for state in states:
+        expected = jax.tree.map(lambda e, p: decay * e + (1 - decay) * np.asarray(p, np.float64),
+                                expected, state["params"])
+        for e, a in zip(jax.tree.leaves(expected), jax.tree.leaves(state["ema_params"])):
+            np.testing.assert_allclose(a, e, rtol=1e-5, atol=1e-6)
+    final = states[-1]
+    reference = _final_state(reference_run[0])
+    assert _leaves_equal({k: final[k] for k in reference}, reference)  # the average does not steer training
+    moved = max(float(np.max(np.abs(np.asarray(a) - np.asarray(p))))
+                for a, p in zip(jax.tree.leaves(final["ema_params"]), jax.tree.leaves(final["params"])))
+    assert moved > 1e-4
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_step_5(step):
+        if step == 5:
+            raise Killed
+
+    resumed = str(tmp_path / "ema_resumed")
+    with pytest.raises(Killed):
+        train(config, resumed, on_step=kill_at_step_5)
+    train(config, resumed, resume=True)
+    assert _leaves_equal(_final_state(resumed), final)
+    with pytest.raises(TrainError, match="differs .* in train.ema_decay"):
+        train(tiny_config, resumed, resume=True)
+
+    averaged, trained = js.load_model(run_dir), js.load_model(run_dir, average=False)
+    assert averaged.averaged and not trained.averaged and not js.load_model(reference_run[0]).averaged
+    for got, want in ((averaged, final["ema_params"]), (trained, final["params"])):
+        assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(got.trained.params), jax.tree.leaves(want)))
+    assert not _same_shapes(averaged.decode(np.ones((1, 8), np.float32))[0],
+                            trained.decode(np.ones((1, 8), np.float32))[0])
+    averaged.latent_prior("fitted"), trained.latent_prior("fitted")  # each cached under its own name
+    assert {FITTED_PRIOR_FILE, FITTED_PRIOR_FILE_AVERAGED} <= set(os.listdir(averaged.checkpoint))
 
 
 def test_nan_updates_are_skipped_and_counted(tiny_config, reference_run, tmp_path, monkeypatch):

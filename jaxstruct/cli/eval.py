@@ -26,6 +26,8 @@ def register(sub) -> None:
     p = kinds.add_parser("recon", help="reconstruct a split and score it",
                          description="Reconstruct every shape of a split (posterior mean) and score it.")
     p.add_argument("--checkpoint", required=True, metavar="RUN_DIR_or_CHECKPOINT")
+    p.add_argument("--raw-params", action="store_true",
+                   help="the trained parameters, not the run's parameter average (train.ema_decay)")
     p.add_argument("--data", metavar="DIR", help="data directory (default: the run's)")
     p.add_argument("--split", metavar="LIST", help="split list file (default: the run's data.test_split)")
     p.add_argument("--limit", type=int, help="score only the first N shapes of the split")
@@ -101,7 +103,7 @@ def run_recon(args) -> int:
     _check_points(args)
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit must be at least 1 (got {args.limit})")
-    model = load_model(args.checkpoint)
+    model = load_model(args.checkpoint, average=not args.raw_params)
     if args.data is not None:
         data_dir = args.data
     else:

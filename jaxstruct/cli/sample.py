@@ -41,10 +41,13 @@ def register(sub) -> None:
 def _checkpoint_argument(parser) -> None:
     parser.add_argument("--checkpoint", required=True, metavar="RUN_DIR_or_CHECKPOINT",
                         help="a run directory (its newest checkpoint) or a checkpoints/step_N directory")
+    parser.add_argument("--raw-params", action="store_true",
+                        help="the trained parameters, not the run's parameter average (train.ema_decay)")
 
 
-def load_model(path: str):
-    """The trained model (``jaxstruct.api.Model``), with checkpoint / config problems as UsageError."""
+def load_model(path: str, average: bool = True):
+    """The trained model (``jaxstruct.api.Model``; ``average``: its parameter average where the
+    run keeps one), with checkpoint / config problems as UsageError."""
     from jaxstruct import api
     from jaxstruct.cli import UsageError
     from jaxstruct.train.checkpoint import CheckpointError
@@ -52,7 +55,7 @@ def load_model(path: str):
     from jaxstruct.train.loop import TrainError
 
     try:
-        return api.load_model(path)
+        return api.load_model(path, average=average)
     except (CheckpointError, ConfigError, TrainError) as e:
         raise UsageError(str(e)) from None
 
@@ -93,7 +96,7 @@ def run_sample(args) -> int:
         raise UsageError(f"--n must be at least 1 (got {args.n})")
     from jaxstruct.train.inference import InferenceError
 
-    model = load_model(args.checkpoint)
+    model = load_model(args.checkpoint, average=not args.raw_params)
     prior = args.prior or model.config.sample.prior
     try:
         trees = model.sample(args.n, seed=args.seed, prior=prior)
@@ -119,7 +122,7 @@ def run_reconstruct(args) -> int:
     from jaxstruct.train.inference import InferenceError
 
     shapes = load_shapes(args.paths)
-    model = load_model(args.checkpoint)
+    model = load_model(args.checkpoint, average=not args.raw_params)
     try:
         trees = model.reconstruct(shapes)
     except InferenceError as e:
@@ -138,7 +141,7 @@ def run_interpolate(args) -> int:
     if args.steps < 2:
         raise UsageError(f"--steps must be at least 2 (got {args.steps})")
     shape_a, shape_b = load_shapes([args.a, args.b])
-    model = load_model(args.checkpoint)
+    model = load_model(args.checkpoint, average=not args.raw_params)
     try:
         trees = model.interpolate(shape_a, shape_b, args.steps)
     except InferenceError as e:

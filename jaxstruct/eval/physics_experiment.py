@@ -70,7 +70,7 @@ def score_model(run_dir: str, n_samples: int | None, seed: int, prior: str | Non
         train_seconds = float(json.load(f)["wall_s"]) + forked_seconds(run_dir)
     return {**sample_physics(samples), "recon_chamfer": recon["chamfer"], "coverage": gen["coverage"],
             "mmd": gen["mmd"], "train_seconds": train_seconds, "n_test": len(tests),
-            "sample_prior": prior, "steps": model.step}
+            "sample_prior": prior, "steps": model.step, "averaged": model.averaged}
 
 
 def physics_curves(run_dir: str) -> dict:
@@ -231,12 +231,19 @@ def _cell(value) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
+def _parameters(models: dict, names: Sequence[str]) -> str:
+    """Which parameters sampled each model: its average (``train.ema_decay``) or the trained ones."""
+    kinds = ["the parameter average" if models[n].get("averaged") else "the trained parameters" for n in names]
+    return kinds[0] if len(set(kinds)) == 1 else ", ".join(f"{n}: {k}" for n, k in zip(names, kinds))
+
+
 def report_markdown(summary: dict, report: dict, figures: dict) -> str:
     names: Sequence[str] = list(summary)
     lines = ["# Physics experiment: baseline vs MOI + Hover Penalty in the loss", "",
              f"Config `{report['config']}`, sample seed {report['seed']}; samples: as many as the "
              f"{report['models'][names[0]]['n_test']} test shapes, from each model's "
-             f"`sample.prior` ({', '.join(report['models'][n]['sample_prior'] for n in names)}).", "",
+             f"`sample.prior` ({', '.join(report['models'][n]['sample_prior'] for n in names)}), "
+             f"with {_parameters(report['models'], names)}.", "",
              "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for key in REPORT_KEYS:
         lines.append(f"| {key} | " + " | ".join(_cell(summary[n][key]) for n in names) + " |")

@@ -21,16 +21,18 @@ class InferenceError(ValueError):
 
 class TrainedModel(NamedTuple):
     config: RunConfig
-    params: dict
+    params: dict               # the parameter average when ``averaged``, else the trained parameters
     step: int
     checkpoint: str            # the checkpoint directory
     run_dir: str
     sem: object                # jaxstruct.data.semantics.Semantics
+    averaged: bool = False     # params is the run's ``train.ema_decay`` average
 
 
-def load_trained(path: str) -> TrainedModel:
+def load_trained(path: str, average: bool = True) -> TrainedModel:
     """The parameters of a run directory's newest checkpoint (or of a given checkpoint) and the
-    run's config. Raises ``CheckpointError`` / ``ConfigError`` (one line)."""
+    run's config: the parameter average when the run keeps one (``train.ema_decay`` > 0) and
+    ``average``, else the trained parameters. Raises ``CheckpointError`` / ``ConfigError`` (one line)."""
     import jax
 
     from jaxstruct.train.loop import CONFIG_FILE, load_model_semantics
@@ -45,10 +47,12 @@ def load_trained(path: str) -> TrainedModel:
         config = config_from_dict(ckpt.read_metadata(checkpoint_dir).get("config"), checkpoint_dir)
     t = config.train
     optimizer = make_optimizer(weight_decay=t.weight_decay)  # the state's structure; its schedule is not used
-    template = init_train_state(jax.random.key(0), config.model, optimizer)
+    template = init_train_state(jax.random.key(0), config.model, optimizer, ema=t.ema_decay > 0)
     state, meta = ckpt.load_pytree(checkpoint_dir, like=template)
-    return TrainedModel(config, state.params, int(meta.get("step", int(state.step))), checkpoint_dir,
-                        run_dir, load_model_semantics(config))
+    averaged = average and state.ema_params is not None
+    return TrainedModel(config, state.ema_params if averaged else state.params,
+                        int(meta.get("step", int(state.step))), checkpoint_dir, run_dir,
+                        load_model_semantics(config), averaged)
 
 
 def _chunks(n: int, size: int):
@@ -57,6 +61,7 @@ def _chunks(n: int, size: int):
 
 
 FITTED_PRIOR_FILE = "latent_prior_fitted.npz"  # in the checkpoint directory, written on first use
+FITTED_PRIOR_FILE_AVERAGED = "latent_prior_fitted_ema.npz"  # the same for the parameter average
 
 
 def latent_prior(model: TrainedModel, kind: str | None = None):
@@ -72,7 +77,7 @@ def latent_prior(model: TrainedModel, kind: str | None = None):
     f = model.config.model.feature_size
     if kind == "standard":
         return prior.standard(f)
-    cached = os.path.join(model.checkpoint, FITTED_PRIOR_FILE)
+    cached = os.path.join(model.checkpoint, FITTED_PRIOR_FILE_AVERAGED if model.averaged else FITTED_PRIOR_FILE)
     if os.path.isfile(cached):
         with np.load(cached) as saved:
             return prior.LatentGaussian(saved["mean"], saved["scale_tril"])

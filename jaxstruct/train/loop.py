@@ -301,7 +301,7 @@ def _setup(config: RunConfig, run_dir: str) -> _Setup:
     problem = sharding.check_batch_size(t.batch_size, mesh)
     if problem:
         raise TrainError(problem)
-    state = init_train_state(jax.random.key(t.seed), config.model, optimizer)
+    state = init_train_state(jax.random.key(t.seed), config.model, optimizer, ema=t.ema_decay > 0)
     return _Setup(data_dir, sem, train, val, optimizer, learning_rate_schedule(*schedule), train_step,
                   eval_step, state, mesh)
 
@@ -421,7 +421,7 @@ class _Run:
         t = self.config.train
         batch = sharding.shard_batch(assemble_batch(self.setup.train, planned, t.batch_size), self.setup.mesh)
         tick = time.perf_counter()
-        self.state, metrics = self.setup.train_step(self.state, batch)
+        self.state, metrics = self._step(batch)
         values = _host_metrics(metrics)
         elapsed = time.perf_counter() - tick
         bucket_size = self.setup.train.buckets[planned.bucket].size
@@ -441,6 +441,16 @@ class _Run:
             self.position = self.position._replace(metrics_rows=self.log.rows, pending={}, pending_steps=0)
         self.running = running_losses(self.running, values)
         return values
+
+    def _step(self, batch):
+        """The jitted train step, then the parameter average's step (``train.ema_decay``)."""
+        from jaxstruct.train.step import ema_update
+
+        average = self.state.ema_params
+        if average is None:
+            return self.setup.train_step(self.state, batch)
+        state, metrics = self.setup.train_step(self.state._replace(ema_params=None), batch)
+        return state._replace(ema_params=ema_update(average, state.params, self.config.train.ema_decay)), metrics
 
     def validate(self) -> None:
         t = self.config.train

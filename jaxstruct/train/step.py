@@ -26,6 +26,9 @@ class TrainState(NamedTuple):
     opt_state: optax.OptState
     rng: jax.Array  # PRNG key for the posterior samples
     n_skipped: jax.Array = np.zeros((), np.int32)  # steps skipped by the NaN guard
+    # an exponential moving average of params (``train.ema_decay`` > 0), what sampling uses;
+    # None (no leaves: checkpoints without it keep their layout) when off
+    ema_params: dict | None = None
 
 
 LR_SCHEDULES = ("step", "cosine")
@@ -54,12 +57,22 @@ def make_optimizer(lr: float = 1e-3, decay_every: int = 500, decay_rate: float =
 
 
 def init_train_state(key: jax.Array, config: ModelConfig, optimizer: optax.GradientTransformation,
-                     params: dict | None = None) -> TrainState:
-    """A fresh state (new parameters unless ``params`` is given)."""
+                     params: dict | None = None, ema: bool = False) -> TrainState:
+    """A fresh state (new parameters unless ``params`` is given); with ``ema`` its parameter
+    average starts at the parameters."""
     k_params, k_rng = jax.random.split(key)
     params = init_params(k_params, config) if params is None else params
     return TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=optimizer.init(params),
-                      rng=k_rng, n_skipped=jnp.zeros((), jnp.int32))
+                      rng=k_rng, n_skipped=jnp.zeros((), jnp.int32),
+                      ema_params=jax.tree.map(jnp.array, params) if ema else None)
+
+
+@jax.jit
+def ema_update(average, params, decay):
+    """``decay * average + (1 - decay) * params``, leaf by leaf (in each leaf's dtype): one step of
+    ``train.ema_decay``'s parameter average. Jitted apart from the train step, which passes
+    ``ema_params`` through untouched, so runs with and without an average share its compilation."""
+    return jax.tree.map(lambda a, p: (decay * a + (1.0 - decay) * p).astype(a.dtype), average, params)
 
 
 def _all_finite(tree) -> jax.Array:
@@ -126,7 +139,8 @@ def make_train_step(config: ModelConfig, optimizer: optax.GradientTransformation
         state = TrainState(step=state.step + 1, params=jax.tree.map(keep, new_params, state.params),
                            opt_state=jax.tree.map(keep, new_opt_state, state.opt_state),
                            rng=step_keys(state)[0],
-                           n_skipped=state.n_skipped + (~finite).astype(jnp.int32))
+                           n_skipped=state.n_skipped + (~finite).astype(jnp.int32),
+                           ema_params=state.ema_params)
         metrics = dict(metrics, grad_norm=grad_norm,
                        skipped=(~finite).astype(jnp.int32))
         return state, metrics
