@@ -50,6 +50,7 @@ train:
   lr_decay_every: 500
   weight_decay: 0.0          # StructureNet defines 1e-5 but never passes it to Adam
   kl_warmup_steps: 0         # KL weight ramp (see the README)
+  ema_decay: 0.0             # > 0: also keep a parameter average, which sampling uses (README)
   checkpoint_every: 500      # StructureNet's checkpoint_interval
   keep_checkpoints: 5
   log_every: 10
