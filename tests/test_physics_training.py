@@ -192,9 +192,11 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
     gaps = physics_settings(load_config(None, ["physics.enabled=true", "physics.reach=0.08", "physics.w_gap=5",
                                                "physics.through_encoder=true", "physics.decoding=posterior",
                                                "physics.gap_power=1", "physics.clip_grad_norm=100",
-                                               "physics.w_hover_gap=2"]), trees)
+                                               "physics.w_hover_gap=2", "physics.hover_gap_tol=0.5"]), trees)
     assert (gaps.reach, gaps.w_gap, gaps.through_encoder, gaps.decoding) == (0.08, 5.0, True, "posterior")
     assert (gaps.gap_power, gaps.clip_grad_norm, gaps.w_hover_gap) == (1.0, 100.0, 2.0)
+    assert (gaps.hover_contact().contact_tol, gaps.hover_contact().ground_tol) == (0.005, 0.01)
+    assert settings.hover_contact() == settings.physics.contact
     assert (gaps.host_contact().contact_tol, gaps.host_contact().ground_tol) == (0.08, 0.08)
     assert gaps.solved_physics().contact == gaps.host_contact()
     with pytest.raises(ConfigError, match="physics.reach"):
@@ -205,6 +207,8 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
         load_config(None, ["physics.clip_grad_norm=-1"])
     with pytest.raises(ConfigError, match="physics.w_hover_gap"):
         load_config(None, ["physics.w_hover_gap=-1"])
+    with pytest.raises(ConfigError, match="physics.hover_gap_tol"):
+        load_config(None, ["physics.hover_gap_tol=0"])
     with pytest.raises(ConfigError, match="physics.exact"):
         load_config(None, ["physics.exact=3"])
     with pytest.raises(ConfigError, match="physics.decoding"):
@@ -287,3 +291,15 @@ def test_gap_term_brings_a_part_within_reach_down_onto_its_support():
         (_, metrics), grad = step(x)
         x = x - 0.005 * grad
     assert float(metrics["hovering"]) == 0.0 and float(metrics["hover_gap"]) == 0.0
+    # hover_gap_tol 0.5: the block 0.008 above the slab touches by the verdict (within 0.01), so
+    # it is not hovering and the plain term leaves it; found with half the tolerances it is still
+    # pulled, to a quarter of the verdict's: (0.008 - 0.0025) / length
+    touching = boxes.at[0, 3, 1].add(0.008 - 0.04)
+    (_, metrics), grad = step(touching)
+    assert float(metrics["hovering"]) == 0.0 and float(metrics["hover_gap"]) == 0.0 and not np.any(grad)
+    (_, metrics), grad = step_of(dataclasses.replace(hover_gap, hover_gap_tol=0.5))(touching)
+    _, length = scales(jnp.prod(touching[0, :, 3:6], axis=1).astype(jnp.float64),
+                       touching[0, :, :3].astype(jnp.float64), mask[0])
+    assert float(metrics["hovering"]) == 0.0
+    assert float(metrics["hover_gap"]) == pytest.approx((0.008 - tol / 2) / float(length), rel=1e-4)
+    assert float(grad[0, 3, 1]) == pytest.approx(1 / float(length), rel=1e-4)

@@ -90,6 +90,7 @@ class PhysicsTrainConfig:
     through_encoder: bool = False      # the physics gradient also trains the encoder, through z (README)
     clip_grad_norm: float = 0.0        # > 0: from start_step, gradients of larger global norm are scaled down to it
     w_hover_gap: float = 0.0           # each hovering cluster's closest gap (verdict's tolerances) is closed with this weight
+    hover_gap_tol: float = 1.0         # < 1: ... its clusters found with the verdict's tolerances times this (README)
     max_parts: int = 0                 # leaves a shape's physics holds (0: the training data's largest, bucketed)
     max_vertices: int = 0              # interface vertices a shape's physics holds (0: 12 per part)
     fraction: float = 1.0              # share of each batch scored (the seed paper: 0.125)
@@ -441,6 +442,7 @@ def validate_config(config: RunConfig, source: str) -> None:
         (physics.w_gap >= 0, "physics.w_gap", "must be non-negative"),
         (physics.clip_grad_norm >= 0, "physics.clip_grad_norm", "must be non-negative (0: off)"),
         (physics.w_hover_gap >= 0, "physics.w_hover_gap", "must be non-negative"),
+        (0 < physics.hover_gap_tol <= 1, "physics.hover_gap_tol", "must be in (0, 1]"),
         (isinstance(physics.gap_power, (int, float)) and 1 <= physics.gap_power <= 2, "physics.gap_power",
          "must be a number in [1, 2]"),
         (0 <= physics.reach <= 1, "physics.reach", "must be between 0 (off) and 1 (shape units)"),

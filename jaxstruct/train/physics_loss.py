@@ -38,7 +38,11 @@ gap penalty (``physics.moi.hover_gap_penalty``): for each cluster of parts that 
 verdict's tolerances (``physics.contact``, not ``reach``'s, so what the experiment counts as
 hovering), the SAT gap from its closest part to the closest grounded part or the ground,
 pulled linearly. ``reach`` counts such a part as touching and ``w_gap`` pulls every loaded
-vertex of it; this pulls the one gap that decides whether the cluster stands.
+vertex of it; this pulls the one gap that decides whether the cluster stands. ``hover_gap_tol``
+< 1 finds those clusters with the verdict's tolerances times it: a cluster that barely touches
+(a gap between the two tolerances) is pulled in too, so the pull does not stop at the edge of
+what counts as contact, where the decoder's noise undoes it (the ``hovering`` metric keeps the
+verdict's tolerances).
 
 The interfaces are discrete (which box faces bound each interface polygon), so holding them
 fixed is exact almost everywhere: the gradient is that of the MOI with the contact structure
@@ -101,6 +105,7 @@ class PhysicsLossSettings:
     through_encoder: bool = False    # the physics gradient reaches the encoder through z (module docstring)
     clip_grad_norm: float = 0.0      # > 0: the step's gradient norm is clipped to this while the physics is on
     w_hover_gap: float = 0.0         # each hovering cluster's closest gap is closed with this weight (module docstring)
+    hover_gap_tol: float = 1.0       # ... the clusters found with the verdict's tolerances times this
 
     def host_contact(self) -> ContactConfig:
         """The tolerances the host finds interfaces with (``reach`` widens them)."""
@@ -109,6 +114,12 @@ class PhysicsLossSettings:
             return contact
         return contact._replace(contact_tol=max(contact.contact_tol, self.reach),
                                 ground_tol=max(contact.ground_tol, self.reach))
+
+    def hover_contact(self) -> ContactConfig:
+        """The tolerances the hover-gap term finds its clusters with (``hover_gap_tol`` times the verdict's)."""
+        contact, f = self.physics.contact, self.hover_gap_tol
+        return contact if f == 1 else contact._replace(contact_tol=f * contact.contact_tol,
+                                                       ground_tol=f * contact.ground_tol)
 
     def solved_physics(self) -> PhysicsConfig:
         """The physics the loss solves: the host's tolerances place the vertices and the ground."""
@@ -231,9 +242,12 @@ def host_bridges(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray,
 
 
 def host_physics(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray, settings: "PhysicsLossSettings") -> HostPhysics:
-    """``HostPhysics`` of R shapes: interfaces with ``reach``'s tolerances, bridges with the verdict's."""
+    """``HostPhysics`` of R shapes: interfaces with ``reach``'s tolerances, bridges with
+    ``hover_contact``'s, ``hovering`` by the verdict's."""
     structure, fits = host_contact_structures(boxes, mask, scored, settings.max_vertices, settings.host_contact())
     bridges, hovering = host_bridges(boxes, mask, scored, settings.physics.contact)
+    if settings.hover_contact() != settings.physics.contact:
+        bridges = host_bridges(boxes, mask, scored, settings.hover_contact())[0]
     return HostPhysics(structure, fits, bridges, hovering)
 
 
@@ -307,7 +321,7 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings,
         metrics["gap"] = gap.astype(jnp.float32)
     if settings.w_hover_gap > 0:
         hover_gaps = jax.vmap(_hover_gap_penalty, in_axes=(0, 0, 0, None))(
-            leaves.boxes.astype(jnp.float64), leaves.mask, host.bridges, settings.physics.contact)
+            leaves.boxes.astype(jnp.float64), leaves.mask, host.bridges, settings.hover_contact())
         hover_gap = _mean(hover_gaps, include)
         term = term + settings.w_hover_gap * hover_gap
         metrics["hover_gap"] = hover_gap.astype(jnp.float32)
