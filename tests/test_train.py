@@ -752,7 +752,7 @@ def test_fitted_prior_is_the_training_posteriors_moments_and_the_cli_samples_fro
     np.testing.assert_array_equal(model.latent_prior("fitted").scale_tril, fitted.scale_tril)  # the cached copy
     assert model.config.sample.prior == "standard"
     np.testing.assert_array_equal(model.latent_prior().scale_tril, np.eye(len(fitted.mean)))
-    eps = np.asarray(jax.random.normal(jax.random.key(4), (2, len(fitted.mean))))
+    eps = np.asarray(jax.random.normal(jax.random.key(4), (2, len(fitted.mean)), np.float32))
     samples = model.sample(2, seed=4, prior="fitted")
     assert all(_same_shapes(a, b) for a, b in zip(samples, model.decode(draw(fitted, eps))))
     assert _cli(["sample", "--checkpoint", str(run_dir), "--n", "2", "--seed", "4", "--prior", "fitted",
@@ -760,6 +760,25 @@ def test_fitted_prior_is_the_training_posteriors_moments_and_the_cli_samples_fro
     written = [load_shape(tmp_path / "cli" / name) for name in sorted(os.listdir(tmp_path / "cli"))]
     assert all(_same_shapes(a, b) for a, b in zip(samples, written)) and len(written) == 2
     assert "fitted prior" in capsys.readouterr().out
+
+
+def test_samples_of_a_seed_do_not_depend_on_float64_being_on(reference_run):
+    """The physics turns float64 on for the whole process: the experiment samples the baseline
+    before it and the physics model after it, and both must get the same latents."""
+    import jax
+
+    import jaxstruct as js
+
+    model = js.load_model(reference_run[0])
+    before = jax.config.jax_enable_x64
+    try:
+        jax.config.update("jax_enable_x64", False)
+        single = model.sample(3, seed=5)
+        jax.config.update("jax_enable_x64", True)
+        double = model.sample(3, seed=5)
+    finally:
+        jax.config.update("jax_enable_x64", before)
+    assert all(_same_shapes(a, b) for a, b in zip(single, double))
 
 
 def test_python_api_train_is_the_training_run(reference_run, tiny_config, tmp_path):

@@ -108,7 +108,8 @@ def sample_trees(model: TrainedModel, n: int, seed: int = 0, batch_size: int = D
 
     from jaxstruct.model.prior import draw
 
-    eps = np.asarray(jax.random.normal(jax.random.key(seed), (n, model.config.model.feature_size)))
+    # float32 whether or not float64 is on (the physics turns it on): the same seed, the same draws
+    eps = np.asarray(jax.random.normal(jax.random.key(seed), (n, model.config.model.feature_size), np.float32))
     return decode_latents(model, draw(latent_prior(model, prior), eps), batch_size)
 
 
