@@ -501,21 +501,31 @@ def test_experiment_cli_reports_a_bad_override_in_one_line(capsys):
     assert "train.epochs" in _one_line_error(capsys)
 
 
-def test_resume_after_a_kill_is_bit_exact(reference_run, tiny_config, tmp_path):
+def _killed_then_resumed(config, run_dir: str, kill_at: int, before_resume=None) -> dict:
+    """Train ``config`` in ``run_dir`` until an exception at step ``kill_at``, call
+    ``before_resume(run_dir)``, then resume it to the end; the resumed run's summary."""
     from jaxstruct.train.loop import train
 
     class Killed(Exception):
         pass
 
-    def kill_at_step_4(step):
-        if step == 4:
+    def kill(step):
+        if step == kill_at:
             raise Killed
 
-    run_dir = str(tmp_path / "killed")
     with pytest.raises(Killed):
-        train(tiny_config, run_dir, on_step=kill_at_step_4)
-    assert [s for s, _ in ckpt.list_checkpoints(run_dir)] == [3]  # the last periodic one
-    summary = train(tiny_config, run_dir, resume=True)
+        train(config, run_dir, on_step=kill)
+    if before_resume is not None:
+        before_resume(run_dir)
+    return train(config, run_dir, resume=True)
+
+
+def test_resume_after_a_kill_is_bit_exact(reference_run, tiny_config, tmp_path):
+    def only_the_periodic_checkpoint(run_dir):
+        assert [s for s, _ in ckpt.list_checkpoints(run_dir)] == [3]
+
+    run_dir = str(tmp_path / "killed")
+    summary = _killed_then_resumed(tiny_config, run_dir, 4, only_the_periodic_checkpoint)
     assert summary["resumed_from_step"] == 3 and summary["steps"] == 10
     assert _leaves_equal(_final_state(run_dir), _final_state(reference_run[0]))
     assert metrics_rows(run_dir) == metrics_rows(reference_run[0])
@@ -590,17 +600,8 @@ def test_parameter_average_follows_its_recurrence_leaves_training_alone_and_is_w
                 for a, p in zip(jax.tree.leaves(final["ema_params"]), jax.tree.leaves(final["params"])))
     assert moved > 1e-4
 
-    class Killed(Exception):
-        pass
-
-    def kill_at_step_5(step):
-        if step == 5:
-            raise Killed
-
     resumed = str(tmp_path / "ema_resumed")
-    with pytest.raises(Killed):
-        train(config, resumed, on_step=kill_at_step_5)
-    train(config, resumed, resume=True)
+    _killed_then_resumed(config, resumed, 5)
     assert _leaves_equal(_final_state(resumed), final)
     with pytest.raises(TrainError, match="differs .* in train.ema_decay"):
         train(tiny_config, resumed, resume=True)
