@@ -169,14 +169,18 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
                     seed: int = 0, decoding: str = "teacher_forced", pretrain_steps: int = 150) -> dict:
     """Step time with MOI + HP in the loss over the step without, same batch, same process.
 
-    The baseline trains ``pretrain_steps`` steps first (the last ``steps`` timed) so that the
-    physics sees chair-like boxes, not the random network's pile; both physics steps (host
-    callback, host pre-pass) start from that state. The split of the extra time is measured
-    apart on the leaves of the timed state: ``interfaces_s`` (host), ``solve_s`` (the batched
-    MOI solve), ``gradient_s`` (its backward pass); ``callback_s`` is what the host call costs
-    the step beyond the interfaces (the step with the callback over the step given the same
-    interfaces as inputs), ``other_s`` the rest of the step given the interfaces (decoding the
-    prior samples and its backward pass, the physics' share of the model's backward pass).
+    The baseline trains ``pretrain_steps`` steps first so that the physics sees chair-like
+    boxes, not the random network's pile. Every step is then timed on that one state and batch,
+    ``steps`` calls each (the state is not advanced): the step without physics (``step_s``), with
+    the host callback (``physics_step_s``), with the host pre-pass (``prepass_step_s``) and given
+    the host's answer as inputs. The same state matters: a physics step moves the boxes, and the
+    solver's Newton steps depend on them, so steps timed as training advances compare different
+    problems (``evolving``: the same steps timed that way, each from the pre-trained state).
+    The split of the extra time: ``interfaces_s`` (the host call, alone), ``solve_s`` (the
+    batched MOI solve), ``gradient_s`` (its backward pass), ``callback_s`` (the step with the
+    callback over the step given the host's answer, less the host time: what calling the host
+    from inside the step costs) and ``other_s`` (the rest of the step given the host's answer:
+    the held-z decoding and its backward pass, the physics' share of the model's backward pass).
     """
     import jax
     import numpy as np
@@ -195,16 +199,20 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
 
     baseline = make_train_step(config, optimizer)
     state, _, baseline_compile_s, _ = _timed(baseline, state, batch, max(pretrain_steps - steps, 0))
-    state, base_metrics, _, base_step_s = _timed(baseline, state, batch, steps)
+    state, base_metrics, _, evolving_base_s = _timed(baseline, state, batch, steps)
     with_callback = make_train_step(config, optimizer, extra_loss=physics)
-    _, metrics, callback_compile_s, callback_step_s = _timed(with_callback, state, batch, steps)
-    _, _, prepass_compile_s, prepass_step_s = _timed(pl.prepass_train_step(with_callback, physics), state, batch, steps)
+    with_prepass = pl.prepass_train_step(with_callback, physics)
+    _, metrics, callback_compile_s, evolving_callback_s = _timed(with_callback, state, batch, steps)
+    _, _, prepass_compile_s, evolving_prepass_s = _timed(with_prepass, state, batch, steps)
 
     leaves = jax.jit(physics.prepass_leaves)(state.params, batch, step_keys(state)[1])
     host = jax.device_get(leaves)
     interfaces_s = _mean_time(lambda: pl.host_physics(host.boxes, host.mask, host.scored, settings), steps)
     inputs = pl.prepass_inputs(leaves, settings)
-    _, _, _, given_step_s = _timed(lambda st, b: with_callback(st, b, inputs), state, batch, steps)
+    base_step_s = _mean_time(lambda: baseline(state, batch), steps)
+    callback_step_s = _mean_time(lambda: with_callback(state, batch), steps)
+    prepass_step_s = _mean_time(lambda: with_prepass(state, batch), steps)
+    given_step_s = _mean_time(lambda: with_callback(state, batch, inputs), steps)
     solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp.structure, settings.physics))
     solve_s = _mean_time(lambda: solve(leaves, inputs), steps)
     value_and_grad = jax.jit(jax.value_and_grad(
@@ -230,6 +238,9 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
         "extra_s": extra_s, "interfaces_s": interfaces_s, "solve_s": solve_s, "gradient_s": gradient_s,
         "given_interfaces_step_s": given_step_s, "callback_s": callback_step_s - given_step_s - interfaces_s,
         "other_s": given_step_s - base_step_s - solve_s - gradient_s,
+        "evolving": {"step_s": evolving_base_s, "physics_step_s": evolving_callback_s,
+                     "prepass_step_s": evolving_prepass_s, "overhead": evolving_callback_s / evolving_base_s,
+                     "overhead_prepass": evolving_prepass_s / evolving_base_s},
         "compile_s": {"baseline": baseline_compile_s, "callback": callback_compile_s, "prepass": prepass_compile_s},
         "target_overhead": TARGET_PHYSICS_OVERHEAD,
         "meets_target": callback_step_s / base_step_s <= TARGET_PHYSICS_OVERHEAD,
@@ -247,7 +258,8 @@ def _print_physics(r: dict) -> None:
     print(f"  step         {r['step_s'] * 1e3:.0f} ms without physics, {r['physics_step_s'] * 1e3:.0f} ms with "
           f"(host callback), {r['prepass_step_s'] * 1e3:.0f} ms with (host pre-pass)")
     print(f"  overhead     {r['overhead']:.2f}x (callback), {r['overhead_prepass']:.2f}x (pre-pass); "
-          f"goal <= {r['target_overhead']}x: {'met' if r['meets_target'] else 'not met'}")
+          f"goal <= {r['target_overhead']}x: {'met' if r['meets_target'] else 'not met'}  (each step timed on "
+          f"one state; as training advances: {r['evolving']['overhead']:.2f}x, {r['evolving']['overhead_prepass']:.2f}x)")
     print(f"  extra time   {r['extra_s'] * 1e3:.0f} ms = interfaces {r['interfaces_s'] * 1e3:.0f} ms + solve "
           f"{r['solve_s'] * 1e3:.0f} ms + gradient {r['gradient_s'] * 1e3:.0f} ms (each measured apart) + "
           f"callback {r['callback_s'] * 1e3:.0f} ms + other {r['other_s'] * 1e3:.0f} ms")
