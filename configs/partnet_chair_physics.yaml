@@ -2,8 +2,14 @@
 # of every batch, with the quick chairs' measured recipe (README, "The physics experiment"):
 #   jaxstruct experiment physics --config partnet_chair_physics --out runs/exp_partnet data.dir=/path/to/partnetdata/chair_hier
 # The paper's setting: physics.w_hp=1.0 physics.reach=0 physics.w_gap=0 physics.w_hover_gap=0 physics.decoding=teacher_forced
-# physics.start_step=0
+# physics.start_step=0 train.ema_decay=0
 extends: partnet_chair
+
+train:
+  # a parameter average over about the last 100 steps, which sampling and the experiment use for
+  # both models (README: hovering samples 79.7 -> 60.7 of 97 for the baseline, 30.7 -> 23.3 for
+  # the physics model, over three sample seeds)
+  ema_decay: 0.99
 
 physics:
   enabled: true

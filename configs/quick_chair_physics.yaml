@@ -3,8 +3,14 @@
 #   jaxstruct experiment physics --config quick_chair_physics --out runs/exp_quick
 # Everything else is configs/quick_chair.yaml. The paper's setting is one override away:
 #   physics.w_hp=1.0 physics.reach=0 physics.w_gap=0 physics.w_hover_gap=0 physics.decoding=teacher_forced
-#   physics.start_step=250 physics.warmup_steps=250
+#   physics.start_step=250 physics.warmup_steps=250 train.ema_decay=0
 extends: quick_chair
+
+train:
+  # a parameter average over about the last 100 steps, which sampling and the experiment use for
+  # both models (README: hovering samples 79.7 -> 60.7 of 97 for the baseline, 30.7 -> 23.3 for
+  # the physics model, over three sample seeds)
+  ema_decay: 0.99
 
 physics:
   enabled: true

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -105,7 +106,9 @@ def test_physics_configs_extend_their_base_and_turn_physics_on():
         assert (on.physics.reach, on.physics.w_gap, on.physics.decoding) == (0.08, 0.5, "posterior")
         assert on.physics.w_hover_gap == 1.0  # each hovering cluster's closest gap closed (README)
         assert on.physics.start_step % on.train.checkpoint_every == 0  # the experiment forks there
-        assert (on.data, on.model, on.train) == (off.data, off.model, off.train)
+        # and a parameter average for both of the experiment's models (README)
+        assert (on.train.ema_decay, off.train.ema_decay) == (0.99, 0.0)
+        assert (on.data, on.model, on.train) == (off.data, off.model, dataclasses.replace(off.train, ema_decay=0.99))
 
 
 def test_extends_merges_sections_and_reports_cycles(tmp_path):
