@@ -2,6 +2,7 @@
 (editable install and wheel), every imported module declared, floors met, the wheel's contents."""
 
 import ast
+import dataclasses
 import importlib.metadata
 import importlib.util
 import json
@@ -50,7 +51,9 @@ def test_a_physics_config_extends_its_base_from_any_directory(tmp_path, monkeypa
     physics = load_config(resolve_config_path("quick_chair_physics"))
     base = load_config(REPO / "configs" / "quick_chair.yaml")
     assert physics.physics.enabled and not base.physics.enabled
-    assert (physics.data, physics.model, physics.train) == (base.data, base.model, base.train)
+    assert physics.train.ema_decay == 0.99 and base.train.ema_decay == 0.0  # the recipe's parameter average
+    assert (physics.data, physics.model, physics.train) == (base.data, base.model,
+                                                            dataclasses.replace(base.train, ema_decay=0.99))
 
 
 def test_an_own_config_may_extend_a_shipped_one_by_name(tmp_path, monkeypatch):
