@@ -615,6 +615,12 @@ def test_parameter_average_follows_its_recurrence_leaves_training_alone_and_is_w
         assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(got.trained.params), jax.tree.leaves(want)))
     assert not _same_shapes(averaged.decode(np.ones((1, 8), np.float32))[0],
                             trained.decode(np.ones((1, 8), np.float32))[0])
+    assert not all(_same_shapes(a, b) for a, b in zip(averaged.sample(2, seed=1), trained.sample(2, seed=1)))
+    for flags, model in (([], averaged), (["--raw-params"], trained)):  # the CLI loads what it is asked for
+        out = tmp_path / f"cli{len(flags)}"
+        assert _cli(["sample", "--checkpoint", run_dir, "--n", "2", "--seed", "1", *flags, "--out", str(out)]) == 0
+        written = [load_shape(out / name) for name in sorted(os.listdir(out))]
+        assert all(_same_shapes(a, b) for a, b in zip(model.sample(2, seed=1), written))
     averaged.latent_prior("fitted"), trained.latent_prior("fitted")  # each cached under its own name
     assert {FITTED_PRIOR_FILE, FITTED_PRIOR_FILE_AVERAGED} <= set(os.listdir(averaged.checkpoint))
 

@@ -246,7 +246,7 @@ def host_physics(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray, settin
     ``hover_contact``'s, ``hovering`` by the verdict's."""
     structure, fits = host_contact_structures(boxes, mask, scored, settings.max_vertices, settings.host_contact())
     bridges, hovering = host_bridges(boxes, mask, scored, settings.physics.contact)
-    if settings.hover_contact() != settings.physics.contact:
+    if settings.w_hover_gap > 0 and settings.hover_contact() != settings.physics.contact:  # only the term reads them
         bridges = host_bridges(boxes, mask, scored, settings.hover_contact())[0]
     return HostPhysics(structure, fits, bridges, hovering)
 
