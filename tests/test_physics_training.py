@@ -54,7 +54,7 @@ KEY = jax.random.key(3)
 
 def _physics_of(config, batch, settings=SETTINGS):
     loss = pl.PhysicsLoss(settings, config)
-    return lambda p: loss(p, batch, vae.forward(p, batch, KEY, config), KEY)
+    return lambda p: loss(p, batch, vae.forward(p, batch, KEY, config, held_boxes=loss.needs_held_boxes), KEY)
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ def test_teacher_forced_and_free_leaves_match_the_trees(batch, trees, config, pa
     """Teacher forced: the ground-truth leaves; ``posterior``: the leaves of the free decodings
     of the step's own posterior samples z, one per valid row."""
     forward = vae.forward(params, batch, KEY, config)
-    tf = pl.teacher_forced_leaves(forward.decoded, batch, 8)
+    tf = pl.teacher_forced_leaves(forward.decoded.node_box, batch, 8)
     assert np.asarray(tf.mask).sum(1).tolist() == [len(leaf_boxes(t)) for t in trees]
     posterior = pl.PhysicsLoss(dataclasses.replace(SETTINGS, decoding="posterior", max_parts=64), config)
     leaves = posterior.leaves(params, batch, forward, KEY)
@@ -112,6 +112,39 @@ def test_physics_gradient_into_the_network_matches_central_differences(config, b
         plus = float(f(jax.tree.map(lambda p, d: p + h * d, params, direction)))
         minus = float(f(jax.tree.map(lambda p, d: p - h * d, params, direction)))
         assert (plus - minus) / (2 * h) == pytest.approx(along, rel=2e-3)
+
+
+def test_held_boxes_send_their_gradient_to_the_decoder_and_not_to_z(config, batch, params):
+    """``vae.teacher_forced_held``: one decoding, whose boxes' second copy carries a gradient to
+    the parameters and none to z: the gradients of decoding a second time from stop_gradient(z)."""
+    z = jax.random.normal(KEY, (batch.node_exists.shape[0], config.feature_size))
+    rng = np.random.default_rng(1)
+    w_box, w_held = (jnp.asarray(rng.standard_normal(batch.node_box.shape), jnp.float32) for _ in range(2))
+
+    def loss(decoded, held_box):  # a reconstruction-like part of the decoding, a physics-like one of the held boxes
+        return (jnp.sum(decoded.node_box * w_box) + 0.1 * jnp.sum(jnp.tanh(decoded.slot_exists_logits))
+                + jnp.sum(jnp.sin(3 * held_box) * w_held))
+
+    def held(p, latent):
+        return loss(*vae.teacher_forced_held(p, latent, batch, config))
+
+    def twice(p, latent):
+        again = vae.teacher_forced(p, jax.lax.stop_gradient(latent), batch, config).node_box
+        return loss(vae.teacher_forced(p, latent, batch, config), again)
+
+    def through_z(p, latent):
+        decoded = vae.teacher_forced(p, latent, batch, config)
+        return loss(decoded, decoded.node_box)
+
+    grads = jax.jit(lambda p, latent: [jax.grad(f, argnums=(0, 1))(p, latent) for f in (held, twice, through_z)])
+    (p_held, z_held), (p_twice, z_twice), (_, z_through) = grads(params, z)
+    decoded, boxes = vae.teacher_forced_held(params, z, batch, config)
+    np.testing.assert_array_equal(boxes, decoded.node_box)
+    for a, b in zip(jax.tree.leaves(p_held), jax.tree.leaves(p_twice)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(b))) + 1e-7)
+    np.testing.assert_allclose(z_held, z_twice, rtol=1e-4, atol=1e-6)
+    # the held boxes' term does reach z when not held: the test can tell the two apart
+    assert float(jnp.max(jnp.abs(z_through - z_twice))) > 0.1 * float(jnp.max(jnp.abs(z_twice)))
 
 
 def test_hovering_box_moves_towards_the_grounded_parts_and_lands():

@@ -23,12 +23,13 @@ from jaxstruct.model.losses import free_nats_kl, kl_divergence, reconstruction_l
 from jaxstruct.shape import EDGE_TYPES, Edge, Node
 
 __all__ = ["ModelConfig", "DecodedBatch", "TeacherForced", "ExtraLoss", "Forward", "init_params", "encode", "forward",
-           "loss_fn", "teacher_forced", "decode", "decoded_to_trees", "reconstruct", "semantic_tables"]
+           "loss_fn", "teacher_forced", "teacher_forced_held", "decode", "decoded_to_trees", "reconstruct", "semantic_tables"]
 
 # extra_loss(params, batch, forward, key, inputs) -> (scalar, metrics): e.g. the physics terms
 # (jaxstruct.train.physics_loss); ``forward`` is the step's ``Forward`` (posterior, its sample z,
 # the teacher-forced decoding); added to the total as is (weight it inside). ``key`` is the
 # step's own PRNG key (fold it in before use), ``inputs`` whatever the caller passed to loss_fn.
+# An extra_loss whose attribute ``needs_held_boxes`` is true is given ``forward.held_node_box``.
 ExtraLoss = Callable[[dict, TreeBatch, "Forward", jax.Array, Any], tuple[jax.Array, dict[str, jax.Array]]]
 
 RECONSTRUCTION_TERMS = ("box", "anchor", "leaf", "exists", "semantic", "edge_exists", "sym", "adj")
@@ -56,6 +57,9 @@ class Forward(NamedTuple):
     logvar: jax.Array
     z: jax.Array
     decoded: TeacherForced
+    # (B, N, 12) decoded.node_box once more, its gradient reaching the decoder's parameters but
+    # not z (``forward(..., held_boxes=True)``); None otherwise
+    held_node_box: jax.Array | None = None
 
 
 def teacher_forced(params: dict, z: jax.Array, batch: TreeBatch, config: ModelConfig) -> TeacherForced:
@@ -63,14 +67,44 @@ def teacher_forced(params: dict, z: jax.Array, batch: TreeBatch, config: ModelCo
     return dec.teacher_forced(params["decoder"], z, batch, config)
 
 
-def forward(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig) -> Forward:
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def teacher_forced_held(params: dict, z: jax.Array, batch: TreeBatch,
+                        config: ModelConfig) -> tuple[TeacherForced, jax.Array]:
+    """``(decoding, node_box)``: ``teacher_forced(params, z, ...)`` and its node boxes (B, N, 12)
+    again, as if decoded from ``stop_gradient(z)``: the second output's cotangent reaches the
+    parameters but not z. One forward pass where decoding twice would take two, and one
+    backward pass with both cotangents (the z-only pass for the first is the cheap part)."""
+    decoded = teacher_forced(params, z, batch, config)
+    return decoded, decoded.node_box
+
+
+def _teacher_forced_held_fwd(params, z, batch, config):
+    decoded, pullback = jax.vjp(lambda p, latent: teacher_forced(p, latent, batch, config), params, z)
+    return (decoded, decoded.node_box), pullback
+
+
+def _teacher_forced_held_bwd(config, pullback, cotangents):
+    decoded_ct, held_ct = cotangents
+    params_ct, _ = pullback(decoded_ct._replace(node_box=decoded_ct.node_box + held_ct))
+    _, z_ct = pullback(decoded_ct)  # only its z cotangent is kept: the weight gradients are dead code
+    return params_ct, z_ct, None
+
+
+teacher_forced_held.defvjp(_teacher_forced_held_fwd, _teacher_forced_held_bwd)
+
+
+def forward(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
+            held_boxes: bool = False) -> Forward:
     """Encode, sample z = mu + sigma * eps (eps from ``key``; z = mu when not variational) and
-    decode along the ground-truth structure."""
+    decode along the ground-truth structure; with ``held_boxes`` also ``held_node_box``
+    (``teacher_forced_held``)."""
     mu, logvar = encode(params, batch, config)
     if config.variational:
         z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(key, mu.shape, mu.dtype)
     else:
         z = mu
+    if held_boxes:
+        return Forward(mu, logvar, z, *teacher_forced_held(params, z, batch, config))
     return Forward(mu, logvar, z, teacher_forced(params, z, batch, config))
 
 
@@ -86,7 +120,7 @@ def loss_fn(params: dict, batch: TreeBatch, key: jax.Array, config: ModelConfig,
     without kldiv; ``total`` = what is minimised) plus whatever ``extra_loss`` reports
     (it is given ``extra_inputs``).
     """
-    fwd = forward(params, batch, key, config)
+    fwd = forward(params, batch, key, config, held_boxes=getattr(extra_loss, "needs_held_boxes", False))
     mu, logvar, decoded = fwd.mu, fwd.logvar, fwd.decoded
     valid = jnp.asarray(batch.shape_valid)
     if config.variational:

@@ -22,7 +22,9 @@ In a free decoding the discrete decisions (which slots exist, which nodes are le
 fixed and the boxes carry the gradient.
 
 The gradient trains the decoder only (``through_encoder=False``, the default): the posterior
-sample z is held fixed (teacher forced: decoded once more from the held z). Through the encoder
+sample z is held fixed (teacher forced: ``vae.teacher_forced_held``, the step's own decoding with
+the physics' cotangent kept off z, which costs a z-only backward pass where decoding once more
+from the held z cost a forward and a backward pass). Through the encoder
 the physics' cheapest descent is to make every code alike, since the average chair stands: on
 the quick chairs, posterior decodings with the gradient through z took the KL from 1.74 to 0.92
 and doubled the validation reconstruction loss (11 → 22) in 200 steps.
@@ -73,7 +75,7 @@ from jaxstruct.data.batch import TreeBatch
 from jaxstruct.geometry.interfaces import ContactConfig, HoverBridges, compute_interfaces_batch, hovering_bridges_batch
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
-from jaxstruct.model.decoder import DecodedBatch, TeacherForced
+from jaxstruct.model.decoder import DecodedBatch
 from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics, gap_penalty, hover_gap_penalty
 from jaxstruct.physics.solver.problem import scales
 from jaxstruct.physics.pipeline import bucket_for
@@ -172,10 +174,10 @@ def select_leaves(node_box: jax.Array, is_leaf: jax.Array, shape_valid: jax.Arra
     return LeafBoxes(boxes, mask, shape_valid & (count >= 1) & (count <= max_parts))
 
 
-def teacher_forced_leaves(decoded: TeacherForced, batch: TreeBatch, max_parts: int) -> LeafBoxes:
-    """Predicted boxes of the ground-truth leaves."""
+def teacher_forced_leaves(node_box: jax.Array, batch: TreeBatch, max_parts: int) -> LeafBoxes:
+    """Predicted boxes of the ground-truth leaves, from a teacher-forced decoding's node boxes (B, N, 12)."""
     is_leaf = jnp.asarray(batch.node_exists) & jnp.asarray(batch.node_is_leaf)
-    return select_leaves(decoded.node_box, is_leaf, jnp.asarray(batch.shape_valid), max_parts)
+    return select_leaves(node_box, is_leaf, jnp.asarray(batch.shape_valid), max_parts)
 
 
 def free_decoded_leaves(decoded: DecodedBatch, max_parts: int) -> LeafBoxes:
@@ -359,14 +361,25 @@ class PhysicsLoss:
             raise ValueError(f"physics host must be one of {', '.join(HOST_MODES)} (got {settings.host!r})")
         self.settings, self.model_config = settings, model_config
 
+    @property
+    def needs_held_boxes(self) -> bool:
+        """``loss_fn`` hands this term ``Forward.held_node_box``: the teacher-forced boxes with the
+        gradient held off z, without a second decoding."""
+        return self.settings.decoding in ("teacher_forced", "both") and not self.settings.through_encoder
+
     def leaves(self, params: dict, batch: TreeBatch, forward: vae.Forward, key: jax.Array) -> LeafBoxes:
         """The leaf boxes the physics scores this step (rows: teacher forced, then free decodings)."""
         s, config = self.settings, self.model_config
         z = forward.z if s.through_encoder else jax.lax.stop_gradient(forward.z)
         parts = []
         if s.decoding in ("teacher_forced", "both"):
-            decoded = forward.decoded if s.through_encoder else vae.teacher_forced(params, z, batch, config)
-            parts.append(teacher_forced_leaves(decoded, batch, s.max_parts))
+            if s.through_encoder:
+                node_box = forward.decoded.node_box
+            elif forward.held_node_box is not None:
+                node_box = forward.held_node_box
+            else:
+                node_box = vae.teacher_forced(params, z, batch, config).node_box
+            parts.append(teacher_forced_leaves(node_box, batch, s.max_parts))
         if s.decoding == "posterior":
             free = free_decoded_leaves(vae.decode(params, z, config), s.max_parts)
             parts.append(free._replace(scored=free.scored & jnp.asarray(batch.shape_valid)))
@@ -388,7 +401,7 @@ class PhysicsLoss:
 
     def prepass_leaves(self, params: dict, batch: TreeBatch, key: jax.Array) -> LeafBoxes:
         """The step's forward pass up to the leaf boxes (same key → same boxes), for ``host="prepass"``."""
-        return self.leaves(params, batch, vae.forward(params, batch, key, self.model_config), key)
+        return self.leaves(params, batch, vae.forward(params, batch, key, self.model_config, self.needs_held_boxes), key)
 
 
 def prepass_inputs(leaves: LeafBoxes, settings: PhysicsLossSettings) -> HostPhysics:
