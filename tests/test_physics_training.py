@@ -15,7 +15,7 @@ from jaxstruct.data.synth import generate_chair, shape_rng
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.physics.system import UNIT_BOX
-from jaxstruct.shape import leaf_boxes
+from jaxstruct.shape import count_nodes, leaf_boxes
 from jaxstruct.train import physics_loss as pl
 from jaxstruct.train.step import make_eval_step
 
@@ -92,6 +92,29 @@ def test_teacher_forced_and_free_leaves_match_the_trees(batch, trees, config, pa
         want = np.sort(leaf_boxes(tree)[:, :6], axis=0)
         got = np.sort(np.asarray(leaves.boxes[row])[np.asarray(leaves.mask[row])][:, :6], axis=0)
         np.testing.assert_allclose(got, want, atol=1e-5)  # decoded_to_trees clamps sizes at 1e-6
+
+
+def test_capped_free_decodings_are_the_models_or_flagged_and_left_out(config, sem):
+    """``physics.decode_caps``: a free decoding under tighter caps is the model's own decoding
+    unless ``truncated`` says a cap changed it; the physics leaves those out."""
+    params = vae.init_params(jax.random.key(3), config)
+    z = 2 * jax.random.normal(jax.random.key(8), (12, config.feature_size), jnp.float32)
+    decode = jax.jit(vae.decode, static_argnums=2)
+    full = vae.decoded_to_trees(decode(params, z, config), sem)
+    capped_decoding = decode(params, z, pl.PhysicsLossSettings(decode_caps=(10, 2, 4)).decode_config(config))
+    capped = vae.decoded_to_trees(capped_decoding, sem)
+    truncated = np.asarray(capped_decoding.truncated)
+    sizes = [count_nodes(t) for t in full]
+    assert 0 < truncated.sum() < len(truncated) and max(sizes) > 10  # the caps bind on some rows only
+    assert any(not t and n > 1 for t, n in zip(truncated, sizes))  # ... and leave some real trees alone
+    for flagged, whole, cut in zip(truncated, full, capped):
+        if flagged:
+            assert count_nodes(cut) < count_nodes(whole)
+        else:
+            assert count_nodes(cut) == count_nodes(whole)
+            np.testing.assert_allclose(np.sort(leaf_boxes(cut), axis=0), np.sort(leaf_boxes(whole), axis=0), atol=1e-6)
+    scored = np.asarray(pl.free_decoded_leaves(capped_decoding, 16, keep_truncated=False).scored)
+    np.testing.assert_array_equal(scored, ~truncated)
 
 
 # ----------------------------------------------------------------------------- gradients
@@ -217,6 +240,11 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
     assert (settings.max_vertices, settings.decoding, settings.fraction) == (96, "both", 0.125)
     assert (settings.w_moi, settings.w_hp) == (1.0, 1.0)
     assert settings.physics.exact is False  # training scores the relaxed MOI by default
+    spec = fit_spec(trees)  # the free decodings' caps: the training chairs' node count, level width, depth
+    assert settings.decode_caps == (spec.max_nodes, spec.level_width, spec.max_depth)
+    assert max(count_nodes(t) for t in trees) == spec.max_nodes
+    model_caps = physics_settings(load_config(None, ["physics.enabled=true", "physics.decode_caps=model"]), trees)
+    assert model_caps.decode_caps is None and model_caps.decode_config(on.model) == on.model
     exact = physics_settings(load_config(None, ["physics.enabled=true", "physics.exact=true"]), trees)
     assert exact.physics.exact is True
     assert (settings.reach, settings.w_gap, settings.through_encoder) == (0.0, 0.0, False)
@@ -248,6 +276,8 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
         load_config(None, ["physics.decoding=free"])
     with pytest.raises(ConfigError, match="physics.fraction"):
         load_config(None, ["physics.fraction=0"])
+    with pytest.raises(ConfigError, match="physics.decode_caps"):
+        load_config(None, ["physics.decode_caps=none"])
 
 
 def test_host_bridges_of_a_batch_with_no_scored_shape_are_empty():

@@ -32,6 +32,8 @@ def add_arguments(parser) -> None:
                         help="also time the step with MOI + Hover Penalty in the loss: the overhead and its split")
     parser.add_argument("--decoding", default="teacher_forced", choices=("teacher_forced", "posterior", "prior", "both"),
                         help="--physics: which leaf boxes the physics scores (default teacher_forced, as physics.decoding)")
+    parser.add_argument("--decode-caps", default="data", choices=("data", "model"),
+                        help="--physics: the free decodings' caps, as physics.decode_caps (default data)")
     parser.add_argument("--pretrain-steps", type=int, default=150,
                         help="--physics: baseline steps before timing, so the boxes look like chairs (default 150)")
     parser.add_argument("--steps", type=int, default=10, help="timed steps after compilation (default 10)")
@@ -166,7 +168,8 @@ def _mean_time(fn, repeats: int) -> float:
 
 
 def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 10, distinct: int = 8,
-                    seed: int = 0, decoding: str = "teacher_forced", pretrain_steps: int = 150) -> dict:
+                    seed: int = 0, decoding: str = "teacher_forced", pretrain_steps: int = 150,
+                    decode_caps: str = "data") -> dict:
     """Step time with MOI + HP in the loss over the step without, same batch, same process.
 
     The baseline trains ``pretrain_steps`` steps first so that the physics sees chair-like
@@ -190,9 +193,11 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step, step_keys
 
     pl.enable_float64()
-    chairs, config, _, batch = bench_batch(batch_size, feature_size, distinct, seed)
+    chairs, config, spec, batch = bench_batch(batch_size, feature_size, distinct, seed)
     max_parts = pl.part_bucket(max(len(leaf_boxes(t)) for t in chairs))
-    settings = pl.PhysicsLossSettings(decoding=decoding, max_parts=max_parts, max_vertices=12 * max_parts)
+    caps = (spec.max_nodes, spec.level_width, spec.max_depth) if decode_caps == "data" else None
+    settings = pl.PhysicsLossSettings(decoding=decoding, max_parts=max_parts, max_vertices=12 * max_parts,
+                                      decode_caps=caps)
     physics = pl.PhysicsLoss(settings, config)
     optimizer = make_optimizer()
     state = init_train_state(jax.random.key(0), config, optimizer)
@@ -225,7 +230,7 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     return {
         "benchmark": "train_step_physics", "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
         "cpu_count": os.cpu_count(), "batch_size": batch_size, "feature_size": feature_size, "timed_steps": steps,
-        "decoding": decoding, "pretrain_steps": pretrain_steps, "max_parts": max_parts,
+        "decoding": decoding, "decode_caps": list(caps) if caps else "model", "pretrain_steps": pretrain_steps, "max_parts": max_parts,
         "max_vertices": settings.max_vertices, "physics_precision": "float64", "model_precision": "float32",
         "scored_shapes": int(include.sum()), "rows": int(len(include)),
         "mean_parts": float(np.asarray(host.mask)[include].sum(axis=1).mean()) if include.any() else 0.0,
@@ -248,7 +253,8 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
 
 
 def _print_physics(r: dict) -> None:
-    print(f"train step with MOI + Hover Penalty ({r['decoding']} leaves), batch {r['batch_size']}, "
+    caps = "" if r["decoding"] == "teacher_forced" else f", free-decoding caps {r['decode_caps']}"
+    print(f"train step with MOI + Hover Penalty ({r['decoding']} leaves{caps}), batch {r['batch_size']}, "
           f"feature {r['feature_size']}, on {r['device']} ({r['cpu_count']} CPUs); physics "
           f"{r['physics_precision']}, model {r['model_precision']}")
     print(f"  physics saw  {r['scored_shapes']}/{r['rows']} shapes scored, {r['mean_parts']:.1f} parts / "
@@ -277,7 +283,7 @@ def run(args) -> int:
         if args.pretrain_steps < 0:
             raise UsageError(f"--pretrain-steps must be non-negative (got {args.pretrain_steps})")
         result = measure_physics(args.batch_size, args.feature_size, args.steps, args.distinct, args.seed,
-                                 args.decoding, args.pretrain_steps)
+                                 args.decoding, args.pretrain_steps, args.decode_caps)
         print(json.dumps(result) if args.json else "", end="\n" if args.json else "")
         if not args.json:
             _print_physics(result)

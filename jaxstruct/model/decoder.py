@@ -63,6 +63,10 @@ class DecodedBatch(NamedTuple):
     graph_node: jax.Array  # (B, L, Wd) int32 expanded node, -1 for none
     graph_children: jax.Array  # (B, L, Wd, C) int32 node of each slot, -1 where absent
     graph_edges: jax.Array  # (B, L, Wd, C, C, T) bool predicted edges between present slots
+    # (B,) bool: a cap changed the decoding (a node that would have had children kept a leaf by
+    # the depth, the level width or the node budget; or more predicted edges than a level's
+    # message-edge budget); None where not known
+    truncated: jax.Array | None = None
 
 
 def init_decoder(key: jax.Array, config: ModelConfig) -> dict:
@@ -280,7 +284,7 @@ def free_decode(params: dict, z: jax.Array, config: ModelConfig, tables: Semanti
     probability exceeds ``exists_threshold``; a child's semantics is the most likely among
     those the table allows under its parent's. Expansion goes breadth-first and stops
     (children dropped, the node kept as a leaf) beyond ``decode_level_width`` nodes a
-    level or ``decode_max_nodes`` nodes a shape.
+    level or ``decode_max_nodes`` nodes a shape; ``truncated`` marks the shapes a cap changed.
     """
     z = jnp.asarray(z, jnp.float32)
     b = z.shape[0]
@@ -296,11 +300,13 @@ def free_decode(params: dict, z: jax.Array, config: ModelConfig, tables: Semanti
     parent = jnp.full((b, n + 1), -1, jnp.int32)
     count = jnp.ones((b,), jnp.int32)
 
+    def wants_children(latent, exists, sem, depth, level):
+        return (exists & (depth == level) & ~leaf_kind[sem]
+                & (leaf_logit(params, latent) <= _logit(config.leaf_threshold)))
+
     def level_step(carry, level):
-        latent, exists, sem, depth, parent, count = carry
-        expandable = (exists & (depth == level) & ~leaf_kind[sem]
-                      & (leaf_logit(params, latent) <= _logit(config.leaf_threshold)))
-        expandable = expandable & (index < n)
+        latent, exists, sem, depth, parent, count, truncated = carry
+        expandable = wants_children(latent, exists, sem, depth, level) & (index < n)
         order = jnp.argsort(jnp.where(expandable, index, n + 1 + index), axis=1)[:, :width]
         chosen = jnp.take_along_axis(expandable, order, axis=1)
         graph_node = jnp.where(chosen, order, -1).astype(jnp.int32)  # (B, Wd)
@@ -308,6 +314,12 @@ def free_decode(params: dict, z: jax.Array, config: ModelConfig, tables: Semanti
         present = chosen[..., None] & (slots.exists_logits > _logit(config.exists_threshold))
         rank = jnp.cumsum(present.reshape(b, -1), axis=1).reshape(present.shape) - 1
         new_index = count[:, None, None] + rank
+        # the message passing's own slots and edges (``decode_children``), to see its edge budget bind
+        passing = chosen[..., None] & (slots.exists_logits > 0)
+        n_edges = jnp.sum((slots.edge_logits > 0) & passing[..., :, None, None] & passing[..., None, :, None],
+                          axis=(1, 2, 3, 4))
+        truncated = (truncated | (jnp.sum(expandable, axis=1) > width) | jnp.any(present & (new_index >= n), axis=(1, 2))
+                     | (n_edges > config.message_edges_per_graph * width))
         present = present & (new_index < n)
         graph_children = jnp.where(present, new_index, -1).astype(jnp.int32)  # (B, Wd, C)
         parent_sem = structure.gather_nodes(sem[..., None], graph_node)[..., 0]
@@ -322,12 +334,14 @@ def free_decode(params: dict, z: jax.Array, config: ModelConfig, tables: Semanti
         edges = ((slots.edge_logits > _logit(config.edge_threshold))
                  & present[..., :, None, None] & present[..., None, :, None])
         count = count + jnp.sum(present, axis=(1, 2)).astype(jnp.int32)
-        return (latent, exists, sem, depth, parent, count), (graph_node, graph_children, edges)
+        return (latent, exists, sem, depth, parent, count, truncated), (graph_node, graph_children, edges)
 
     n_levels = max(config.max_depth - 1, 1)
-    (latent, exists, sem, depth, parent, _), graphs = jax.lax.scan(
-        level_step, (latent, exists, sem, depth, parent, count), jnp.arange(n_levels))
+    (latent, exists, sem, depth, parent, _, truncated), graphs = jax.lax.scan(
+        level_step, (latent, exists, sem, depth, parent, count, jnp.zeros(b, bool)), jnp.arange(n_levels))
+    truncated = truncated | jnp.any(wants_children(latent, exists, sem, depth, n_levels)[:, :n], axis=1)
     graph_node, graph_children, edges = (jnp.moveaxis(g, 0, 1) for g in graphs)
     return DecodedBatch(node_exists=exists[:, :n], node_box=decode_box(params, latent[:, :n]),
                         node_sem=sem[:, :n], node_depth=depth[:, :n], node_parent=parent[:, :n],
-                        graph_node=graph_node, graph_children=graph_children, graph_edges=edges)
+                        graph_node=graph_node, graph_children=graph_children, graph_edges=edges,
+                        truncated=truncated)

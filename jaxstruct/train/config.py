@@ -91,6 +91,9 @@ class PhysicsTrainConfig:
     clip_grad_norm: float = 0.0        # > 0: from start_step, gradients of larger global norm are scaled down to it
     w_hover_gap: float = 0.0           # each hovering cluster's closest gap (verdict's tolerances) is closed with this weight
     hover_gap_tol: float = 1.0         # < 1: ... its clusters found with the verdict's tolerances times this (README)
+    # posterior / prior / both: the free decodings' caps; data: the training data's node count,
+    # level width and depth (decodings they change are left out); model: the model's caps
+    decode_caps: str = "data"
     max_parts: int = 0                 # leaves a shape's physics holds (0: the training data's largest, bucketed)
     max_vertices: int = 0              # interface vertices a shape's physics holds (0: 12 per part)
     fraction: float = 1.0              # share of each batch scored (the seed paper: 0.125)
@@ -404,7 +407,7 @@ def training_differences(a: RunConfig, b: RunConfig) -> list[str]:
 def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
     from jaxstruct.model.config import INIT_SCHEMES
-    from jaxstruct.train.physics_loss import DECODINGS, HOST_MODES, MAX_PARTS
+    from jaxstruct.train.physics_loss import DECODE_CAPS, DECODINGS, HOST_MODES, MAX_PARTS
     from jaxstruct.train.step import LR_SCHEDULES
 
     data, train, physics = config.data, config.train, config.physics
@@ -448,6 +451,7 @@ def validate_config(config: RunConfig, source: str) -> None:
         (0 <= physics.reach <= 1, "physics.reach", "must be between 0 (off) and 1 (shape units)"),
         (physics.decoding in DECODINGS, "physics.decoding", f"must be one of {', '.join(DECODINGS)}"),
         (physics.host in HOST_MODES, "physics.host", f"must be one of {', '.join(HOST_MODES)}"),
+        (physics.decode_caps in DECODE_CAPS, "physics.decode_caps", f"must be one of {', '.join(DECODE_CAPS)}"),
         (0 <= physics.max_parts <= MAX_PARTS, "physics.max_parts", f"must be between 0 (automatic) and {MAX_PARTS}"),
         (physics.max_vertices >= 0, "physics.max_vertices", "must be non-negative (0: 12 per part)"),
         (physics.prior_samples >= 0, "physics.prior_samples", "must be non-negative (0: batch_size)"),

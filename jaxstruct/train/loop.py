@@ -308,7 +308,9 @@ def _setup(config: RunConfig, run_dir: str) -> _Setup:
 
 def physics_settings(config: RunConfig, train_trees: list):
     """The resolved ``PhysicsLossSettings`` of a run (None when physics is off); turns on float64.
-    ``max_parts`` 0 becomes the part bucket of the largest training shape's leaf count."""
+    ``max_parts`` 0 becomes the part bucket of the largest training shape's leaf count;
+    ``decode_caps: data`` the training shapes' largest node count, level width and depth."""
+    from jaxstruct.data.batch import fit_spec
     from jaxstruct.shape import leaf_boxes
     from jaxstruct.train import physics_loss as pl
 
@@ -317,6 +319,10 @@ def physics_settings(config: RunConfig, train_trees: list):
         return None
     pl.enable_float64()
     max_parts = p.max_parts or pl.part_bucket(max(len(leaf_boxes(t)) for t in train_trees))
+    decode_caps = None
+    if p.decode_caps == "data":
+        spec = fit_spec(train_trees)
+        decode_caps = (spec.max_nodes, spec.level_width, spec.max_depth)
     return pl.PhysicsLossSettings(w_moi=p.w_moi, w_hp=p.w_hp, decoding=p.decoding,
                                   prior_samples=p.prior_samples, max_parts=max_parts,
                                   max_vertices=p.max_vertices or 12 * max_parts, fraction=p.fraction,
@@ -324,7 +330,7 @@ def physics_settings(config: RunConfig, train_trees: list):
                                   physics=pl.PhysicsConfig(exact=p.exact), reach=p.reach, w_gap=p.w_gap,
                                   gap_power=p.gap_power, through_encoder=p.through_encoder,
                                   clip_grad_norm=p.clip_grad_norm, w_hover_gap=p.w_hover_gap,
-                                  hover_gap_tol=p.hover_gap_tol)
+                                  hover_gap_tol=p.hover_gap_tol, decode_caps=decode_caps)
 
 
 @functools.lru_cache(maxsize=4)

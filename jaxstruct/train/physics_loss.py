@@ -29,6 +29,13 @@ the physics' cheapest descent is to make every code alike, since the average cha
 the quick chairs, posterior decodings with the gradient through z took the KL from 1.74 to 0.92
 and doubled the validation reconstruction loss (11 → 22) in 200 steps.
 
+``decode_caps`` (the run's ``physics.decode_caps: data``, the default): the free decodings run
+with the training data's node count, level width and depth as caps, not the model's (64 nodes,
+16 a level, depth 6): the decoder's work grows with the caps, not with what is decoded, and on
+the bench chairs (18 nodes, 4 a level, depth 4) the data's caps make a free decoding's forward
+and backward pass 6.5x cheaper. A decoding they change (``DecodedBatch.truncated``) is not what
+sampling would give, so it is left out (``physics_left_out`` counts it).
+
 ``reach`` > 0 (with ``w_gap``): the host finds the interfaces with parts within ``reach``
 counted as touching, and the term gains ``w_gap`` times the gap penalty of the loaded vertices
 (``physics.moi.gap_penalty``, as the repair): without it no term brings a part that touches
@@ -83,6 +90,7 @@ from jaxstruct.physics.system import UNIT_BOX, BridgeSlots, ContactStructure, em
 
 DECODINGS = ("teacher_forced", "posterior", "prior", "both")
 HOST_MODES = ("callback", "prepass")
+DECODE_CAPS = ("data", "model")  # the run config's physics.decode_caps
 MAX_PARTS = 64
 
 
@@ -108,6 +116,10 @@ class PhysicsLossSettings:
     clip_grad_norm: float = 0.0      # > 0: the step's gradient norm is clipped to this while the physics is on
     w_hover_gap: float = 0.0         # each hovering cluster's closest gap is closed with this weight (module docstring)
     hover_gap_tol: float = 1.0       # ... the clusters found with the verdict's tolerances times this
+    # free decodings (posterior / prior / both) run with these caps (node budget, level width,
+    # depth; each at most the model's), and a decoding a cap tighter than the model's changed
+    # is left out; None: the model's caps, every decoding scored (module docstring)
+    decode_caps: tuple[int, int, int] | None = None
 
     def host_contact(self) -> ContactConfig:
         """The tolerances the host finds interfaces with (``reach`` widens them)."""
@@ -122,6 +134,15 @@ class PhysicsLossSettings:
         contact, f = self.physics.contact, self.hover_gap_tol
         return contact if f == 1 else contact._replace(contact_tol=f * contact.contact_tol,
                                                        ground_tol=f * contact.ground_tol)
+
+    def decode_config(self, model_config: ModelConfig) -> ModelConfig:
+        """The model config the physics' free decodings run with (``decode_caps``)."""
+        if self.decode_caps is None:
+            return model_config
+        nodes, width, depth = self.decode_caps
+        return dataclasses.replace(model_config, decode_max_nodes=min(nodes, model_config.decode_max_nodes),
+                                   decode_level_width=min(width, model_config.decode_level_width),
+                                   max_depth=min(depth, model_config.max_depth))
 
     def solved_physics(self) -> PhysicsConfig:
         """The physics the loss solves: the host's tolerances place the vertices and the ground."""
@@ -180,12 +201,14 @@ def teacher_forced_leaves(node_box: jax.Array, batch: TreeBatch, max_parts: int)
     return select_leaves(node_box, is_leaf, jnp.asarray(batch.shape_valid), max_parts)
 
 
-def free_decoded_leaves(decoded: DecodedBatch, max_parts: int) -> LeafBoxes:
-    """Boxes of the nodes of a free decoding that have no child (``vae.decoded_to_trees``'s leaves)."""
+def free_decoded_leaves(decoded: DecodedBatch, max_parts: int, keep_truncated: bool = True) -> LeafBoxes:
+    """Boxes of the nodes of a free decoding that have no child (``vae.decoded_to_trees``'s leaves);
+    without ``keep_truncated`` the decodings a cap changed (``decoded.truncated``) are not scored."""
     r, n = decoded.node_exists.shape
     parent = jnp.where(decoded.node_exists & (decoded.node_parent >= 0), decoded.node_parent, n)
     has_child = jnp.zeros((r, n + 1), bool).at[jnp.arange(r)[:, None], parent].set(True)[:, :n]
-    return select_leaves(decoded.node_box, decoded.node_exists & ~has_child, jnp.ones(r, bool), max_parts)
+    keep = jnp.ones(r, bool) if keep_truncated else ~decoded.truncated
+    return select_leaves(decoded.node_box, decoded.node_exists & ~has_child, keep, max_parts)
 
 
 def _concat(parts: list[LeafBoxes]) -> LeafBoxes:
@@ -380,13 +403,19 @@ class PhysicsLoss:
             else:
                 node_box = vae.teacher_forced(params, z, batch, config).node_box
             parts.append(teacher_forced_leaves(node_box, batch, s.max_parts))
+        free_config = s.decode_config(config)
+        keep_truncated = free_config == config
+
+        def free_leaves(latent):
+            return free_decoded_leaves(vae.decode(params, latent, free_config), s.max_parts, keep_truncated)
+
         if s.decoding == "posterior":
-            free = free_decoded_leaves(vae.decode(params, z, config), s.max_parts)
+            free = free_leaves(z)
             parts.append(free._replace(scored=free.scored & jnp.asarray(batch.shape_valid)))
         if s.decoding in ("prior", "both"):
             n_samples = s.prior_samples or batch.node_exists.shape[0]
-            z = jax.random.normal(jax.random.fold_in(key, 1), (n_samples, config.feature_size), jnp.float32)
-            parts.append(free_decoded_leaves(vae.decode(params, z, config), s.max_parts))
+            parts.append(free_leaves(jax.random.normal(jax.random.fold_in(key, 1), (n_samples, config.feature_size),
+                                                       jnp.float32)))
         leaves = parts[0] if len(parts) == 1 else _concat(parts)
         n_rows = leaves.mask.shape[0]
         n_scored = max(1, math.ceil(s.fraction * n_rows))
