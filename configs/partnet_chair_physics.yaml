@@ -19,5 +19,6 @@ physics:
   w_gap: 0.5
   w_hover_gap: 1.0
   decoding: posterior
+  decode_caps: data          # the free decodings at the training chairs' sizes (README, "Which decoding the physics sees")
   start_step: 24000          # a checkpoint of the baseline (every 500 steps), about 85 % of its 200 epochs
   warmup_steps: 500

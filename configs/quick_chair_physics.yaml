@@ -22,6 +22,7 @@ physics:
   w_gap: 0.5                 # ... are closed (the repair's gap term; 10 wrecked the reconstruction)
   w_hover_gap: 1.0           # each hovering cluster's closest gap pulled shut (README: hovering 82 -> 29 of 97)
   decoding: posterior        # free decodings of the posterior samples: what the fitted prior samples
+  decode_caps: data          # ... at the training chairs' sizes, not the model's caps (README: 2.16x, not 5.56x)
   max_parts: 0               # 0: the largest training chair's leaf count, bucketed (8, 12, 16, 24, ...)
   max_vertices: 0            # 0: 12 interface vertices per part; larger shapes are left out and counted
   fraction: 1.0              # every shape of every batch (the seed paper: 0.125)
