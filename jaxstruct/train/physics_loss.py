@@ -33,7 +33,7 @@ and doubled the validation reconstruction loss (11 → 22) in 200 steps.
 with the training data's node count, level width and depth as caps, not the model's (64 nodes,
 16 a level, depth 6): the decoder's work grows with the caps, not with what is decoded, and on
 the bench chairs (18 nodes, 4 a level, depth 4) the data's caps make a free decoding's forward
-and backward pass 6.5x cheaper. A decoding they change (``DecodedBatch.truncated``) is not what
+and backward pass 6.6x cheaper. A decoding they change (``DecodedBatch.truncated``) is not what
 sampling would give, so it is left out (``physics_left_out`` counts it).
 
 ``reach`` > 0 (with ``w_gap``): the host finds the interfaces with parts within ``reach``
