@@ -352,8 +352,11 @@ def test_decoder_edge_list_matches_dense_message_passing(per_graph):
 
     def flat(params):
         out = dec.decode_children(params, latent, valid, config)
-        return tuple(x.reshape((6,) + x.shape[2:]) for x in out)
+        return tuple(x.reshape((6,) + x.shape[2:]) for x in out[:4])
 
+    # the budget binds in both shapes exactly when it is small, and the slots say so
+    over_budget = dec.decode_children(params, latent, valid, config).edges_over_budget
+    np.testing.assert_array_equal(over_budget, [per_graph < 400] * 2)
     dense = lambda params: _dense_child_decoder(params, flat_latent, flat_valid, config, keep)  # noqa: E731
     for a, b in zip(jax.jit(flat)(params), jax.jit(dense)(params)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)

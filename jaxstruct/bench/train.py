@@ -195,7 +195,7 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     pl.enable_float64()
     chairs, config, spec, batch = bench_batch(batch_size, feature_size, distinct, seed)
     max_parts = pl.part_bucket(max(len(leaf_boxes(t)) for t in chairs))
-    caps = (spec.max_nodes, spec.level_width, spec.max_depth) if decode_caps == "data" else None
+    caps = pl.data_decode_caps(spec) if decode_caps == "data" else None
     settings = pl.PhysicsLossSettings(decoding=decoding, max_parts=max_parts, max_vertices=12 * max_parts,
                                       decode_caps=caps)
     physics = pl.PhysicsLoss(settings, config)

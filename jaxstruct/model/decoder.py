@@ -37,6 +37,7 @@ class ChildSlots(NamedTuple):
     sem_logits: jax.Array  # (..., C, S)
     exists_logits: jax.Array  # (..., C)
     edge_logits: jax.Array  # (..., C, C, T) directed i -> j
+    edges_over_budget: jax.Array | None = None  # (B,) bool: more edges predicted than message passing took
 
 
 class TeacherForced(NamedTuple):
@@ -133,6 +134,7 @@ class MessageEdges(NamedTuple):
     edge_type: jax.Array  # (E,) int32
     logit: jax.Array  # (E,) the edge's type logit (its message feature), 0 on padding
     valid: jax.Array  # (E,) bool
+    over_budget: jax.Array | None = None  # (B,) bool: the shape predicted more than ``per_shape`` edges
 
 
 def select_message_edges(edge_logits: jax.Array, present: jax.Array, per_shape: int) -> MessageEdges:
@@ -153,7 +155,8 @@ def select_message_edges(edge_logits: jax.Array, present: jax.Array, per_shape: 
     i, j = within // (c * t), (within // t) % c
     return MessageEdges(src=(graph * c + i).astype(jnp.int32), dst=(graph * c + j).astype(jnp.int32),
                         pair=(index // t).astype(jnp.int32), edge_type=(index % t).astype(jnp.int32),
-                        logit=jnp.where(valid, flat_logits[index], 0.0), valid=valid)
+                        logit=jnp.where(valid, flat_logits[index], 0.0), valid=valid,
+                        over_budget=jnp.sum(mask.reshape(b, -1), axis=1) > per_shape)
 
 
 def pass_messages(layer: dict, feats: jax.Array, pair_latent: jax.Array, edges: MessageEdges) -> jax.Array:
@@ -210,7 +213,8 @@ def decode_children(params: dict, latent: jax.Array, graph_valid: jax.Array,
     feats = jax.nn.relu(dense(p["child"], jnp.concatenate(per_iteration, -1))).reshape(lead + (c, h))
     return ChildSlots(features=jax.nn.relu(dense(p["child2"], feats)),
                       sem_logits=dense(p["sem"], feats), exists_logits=exists_logits.reshape(lead + (c,)),
-                      edge_logits=edge_logits.reshape(lead + edge_logits.shape[1:]))
+                      edge_logits=edge_logits.reshape(lead + edge_logits.shape[1:]),
+                      edges_over_budget=edges.over_budget)
 
 
 def match_children(gt_boxes: jax.Array, gt_exists: jax.Array, slot_boxes: jax.Array) -> jax.Array:
@@ -314,12 +318,8 @@ def free_decode(params: dict, z: jax.Array, config: ModelConfig, tables: Semanti
         present = chosen[..., None] & (slots.exists_logits > _logit(config.exists_threshold))
         rank = jnp.cumsum(present.reshape(b, -1), axis=1).reshape(present.shape) - 1
         new_index = count[:, None, None] + rank
-        # the message passing's own slots and edges (``decode_children``), to see its edge budget bind
-        passing = chosen[..., None] & (slots.exists_logits > 0)
-        n_edges = jnp.sum((slots.edge_logits > 0) & passing[..., :, None, None] & passing[..., None, :, None],
-                          axis=(1, 2, 3, 4))
         truncated = (truncated | (jnp.sum(expandable, axis=1) > width) | jnp.any(present & (new_index >= n), axis=(1, 2))
-                     | (n_edges > config.message_edges_per_graph * width))
+                     | slots.edges_over_budget)
         present = present & (new_index < n)
         graph_children = jnp.where(present, new_index, -1).astype(jnp.int32)  # (B, Wd, C)
         parent_sem = structure.gather_nodes(sem[..., None], graph_node)[..., 0]

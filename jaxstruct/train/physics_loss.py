@@ -149,6 +149,12 @@ class PhysicsLossSettings:
         return self.physics._replace(contact=self.host_contact())
 
 
+def data_decode_caps(spec) -> tuple[int, int, int]:
+    """``decode_caps`` for data fitted as the ``TreeSpec`` ``spec`` (``fit_spec``): its largest
+    node count, level width and depth (``physics.decode_caps: data``)."""
+    return spec.max_nodes, spec.level_width, spec.max_depth
+
+
 def enable_float64() -> None:
     """The physics needs float64 arrays; the model keeps float32 parameters and batches."""
     jax.config.update("jax_enable_x64", True)
