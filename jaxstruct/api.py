@@ -208,14 +208,15 @@ class Model:
 
     def sample(self, n: int, seed: int = 0, prior: str | None = None) -> list[Node]:
         """``n`` shapes decoded from latents drawn with ``seed``: ``prior`` ``"standard"`` is
-        z ~ N(0, I), ``"fitted"`` the Gaussian fitted to the training shapes' posteriors (None:
-        the run's ``sample.prior``)."""
+        z ~ N(0, I), ``"fitted"`` the Gaussian fitted to the training shapes' posteriors,
+        ``"aggregate"`` the mixture of those posteriors (None: the run's ``sample.prior``)."""
         from jaxstruct.train.inference import sample_trees
 
         return sample_trees(self.trained, int(n), seed=int(seed), prior=prior)
 
     def latent_prior(self, prior: str | None = None):
-        """The ``LatentGaussian`` (mean (F,), scale_tril (F, F)) that ``sample`` draws from."""
+        """What ``sample`` draws from: a ``LatentGaussian`` (mean (F,), scale_tril (F, F)) for the
+        standard and fitted priors, a ``LatentMixture`` (mean (N, F), scale (N, F)) for the aggregate."""
         from jaxstruct.train.inference import latent_prior
 
         return latent_prior(self.trained, prior)

@@ -37,3 +37,24 @@ def test_draws_have_the_priors_moments_and_standard_is_the_identity():
 def test_fit_gaussian_rejects_a_single_shape():
     with pytest.raises(ValueError, match="N >= 2"):
         prior.fit_gaussian(np.zeros((1, 3)), np.zeros((1, 3)))
+
+
+def test_aggregate_posterior_draws_from_the_picked_posterior_and_has_the_fitted_moments():
+    mu = np.array([[-1.0, -2.0], [0.0, 0.0], [1.0, 2.0]])
+    logvar = np.log(np.array([[0.1, 0.2], [0.3, 0.1], [0.2, 0.4]]))
+    mixture = prior.aggregate_posterior(mu, logvar)
+    np.testing.assert_allclose(mixture.scale, np.exp(0.5 * logvar))
+    eps = np.array([[1.0, -1.0], [0.5, 2.0], [-1.0, 0.0], [2.0, 1.0]])
+    pick = np.array([0.0, 0.34, 0.999, 0.5])  # components 0, 1, 2, 1
+    z = prior.draw(mixture, eps, pick)
+    rows = [0, 1, 2, 1]
+    np.testing.assert_allclose(z, mu[rows] + np.exp(0.5 * logvar[rows]) * eps, rtol=1e-6)
+    # the mixture's draws have the moments the fitted Gaussian matches
+    rng = np.random.default_rng(1)
+    n = 400_000
+    z = prior.draw(mixture, rng.standard_normal((n, 2)), rng.uniform(size=n))
+    fitted = prior.fit_gaussian(mu, logvar)
+    np.testing.assert_allclose(z.mean(axis=0), fitted.mean, atol=0.01)
+    np.testing.assert_allclose(np.cov(z.T), fitted.scale_tril @ fitted.scale_tril.T, rtol=0.02, atol=0.005)
+    with pytest.raises(ValueError, match="needs pick"):
+        prior.draw(mixture, eps)

@@ -578,7 +578,7 @@ def test_parameter_average_follows_its_recurrence_leaves_training_alone_and_is_w
     import jax
 
     import jaxstruct as js
-    from jaxstruct.train.inference import FITTED_PRIOR_FILE, FITTED_PRIOR_FILE_AVERAGED
+    from jaxstruct.train.inference import prior_file
     from jaxstruct.train.loop import TrainError, train
     from jaxstruct.train.step import init_train_state, make_optimizer
 
@@ -622,7 +622,7 @@ def test_parameter_average_follows_its_recurrence_leaves_training_alone_and_is_w
         written = [load_shape(out / name) for name in sorted(os.listdir(out))]
         assert all(_same_shapes(a, b) for a, b in zip(model.sample(2, seed=1), written))
     averaged.latent_prior("fitted"), trained.latent_prior("fitted")  # each cached under its own name
-    assert {FITTED_PRIOR_FILE, FITTED_PRIOR_FILE_AVERAGED} <= set(os.listdir(averaged.checkpoint))
+    assert {prior_file("fitted", False), prior_file("fitted", True)} <= set(os.listdir(averaged.checkpoint))
 
 
 def test_nan_updates_are_skipped_and_counted(tiny_config, reference_run, tmp_path, monkeypatch):
@@ -740,15 +740,15 @@ def test_python_api_model_agrees_with_the_cli_and_with_itself(reference_run, tmp
     capsys.readouterr()
 
 
-def test_fitted_prior_is_the_training_posteriors_moments_and_the_cli_samples_from_it(reference_run, tmp_path,
-                                                                                     capsys):
+def test_fitted_and_aggregate_priors_are_the_training_posteriors_and_the_cli_samples_from_them(
+        reference_run, tmp_path, capsys):
     import shutil
 
     import jax
 
     import jaxstruct as js
     from jaxstruct.model.prior import draw
-    from jaxstruct.train.inference import FITTED_PRIOR_FILE
+    from jaxstruct.train.inference import prior_file
 
     run_dir = shutil.copytree(reference_run[0], tmp_path / "run")  # the fitted prior is cached beside it
     model = js.load_model(run_dir)
@@ -758,13 +758,21 @@ def test_fitted_prior_is_the_training_posteriors_moments_and_the_cli_samples_fro
     np.testing.assert_allclose(fitted.mean, mu.mean(axis=0), rtol=1e-5, atol=1e-6)
     cov = np.cov(mu.T.astype(np.float64), bias=True) + np.diag(np.exp(logvar.astype(np.float64)).mean(axis=0))
     np.testing.assert_allclose(fitted.scale_tril @ fitted.scale_tril.T, cov, rtol=1e-4, atol=1e-6)
-    assert os.path.isfile(os.path.join(model.checkpoint, FITTED_PRIOR_FILE))
+    assert os.path.isfile(os.path.join(model.checkpoint, prior_file("fitted", False)))
     np.testing.assert_array_equal(model.latent_prior("fitted").scale_tril, fitted.scale_tril)  # the cached copy
     assert model.config.sample.prior == "standard"
     np.testing.assert_array_equal(model.latent_prior().scale_tril, np.eye(len(fitted.mean)))
     eps = np.asarray(jax.random.normal(jax.random.key(4), (2, len(fitted.mean)), np.float32))
     samples = model.sample(2, seed=4, prior="fitted")
     assert all(_same_shapes(a, b) for a, b in zip(samples, model.decode(draw(fitted, eps))))
+    mixture = model.latent_prior("aggregate")  # the training posteriors themselves
+    np.testing.assert_allclose(mixture.mean, mu, rtol=1e-6)
+    np.testing.assert_allclose(mixture.scale, np.exp(0.5 * logvar.astype(np.float64)), rtol=1e-6)
+    assert os.path.isfile(os.path.join(model.checkpoint, prior_file("aggregate", False)))
+    pick = np.asarray(jax.random.uniform(jax.random.fold_in(jax.random.key(4), 1), (2,), np.float32))
+    aggregate = model.sample(2, seed=4, prior="aggregate")
+    assert all(_same_shapes(a, b) for a, b in zip(aggregate, model.decode(draw(mixture, eps, pick))))
+    assert all(_same_shapes(a, b) for a, b in zip(aggregate, model.sample(2, seed=4, prior="aggregate")))  # cached
     assert _cli(["sample", "--checkpoint", str(run_dir), "--n", "2", "--seed", "4", "--prior", "fitted",
                  "--out", str(tmp_path / "cli")]) == 0
     written = [load_shape(tmp_path / "cli" / name) for name in sorted(os.listdir(tmp_path / "cli"))]

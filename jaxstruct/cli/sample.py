@@ -16,7 +16,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the latents (default 0)")
     p.add_argument("--prior", choices=LATENT_PRIORS, default=None,
                    help="standard: z ~ N(0, I) (StructureNet's); fitted: the Gaussian fitted to the training "
-                        "shapes' posteriors (default: the run's sample.prior)")
+                        "shapes' posteriors; aggregate: the mixture of those posteriors "
+                        "(default: the run's sample.prior)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.set_defaults(handler=run_sample)
 

@@ -5,7 +5,10 @@ aggregate posterior q(z) = mean_x q(z | x) stays far from N(0, I): draws from th
 land where no training code lies and decode to shapes with missing parts. ``fit_gaussian`` is the
 Gaussian with q(z)'s mean and covariance (ex-post density estimation, as in Ghosh et al. 2020,
 "From variational to deterministic autoencoders"); ``standard`` is StructureNet's N(0, I).
-Both are a ``LatentGaussian``, drawn from by ``draw``.
+Both are a ``LatentGaussian``. ``aggregate_posterior`` is q(z) itself, a ``LatentMixture`` of
+the training shapes' posteriors: the latents the decoder was trained on (and the physics loss's
+``posterior`` decodings scored), where a Gaussian's draws also fall between them. ``draw``
+draws from any of them.
 """
 
 from __future__ import annotations
@@ -45,7 +48,32 @@ def fit_gaussian(mu: np.ndarray, logvar: np.ndarray) -> LatentGaussian:
     return LatentGaussian(mean, np.linalg.cholesky(cov))
 
 
-def draw(prior: LatentGaussian, eps: np.ndarray) -> np.ndarray:
-    """Latents (n, F) float32 for standard normal draws eps (n, F): ``mean + eps @ scale_tril.T``,
-    so one eps gives corresponding draws from any two priors."""
-    return (prior.mean + np.asarray(eps, np.float64) @ prior.scale_tril.T).astype(np.float32)
+class LatentMixture(NamedTuple):
+    """The equal-weight mixture of N diagonal Gaussians N(mean_i, diag(scale_i^2)) over latents of size F."""
+
+    mean: np.ndarray           # (N, F) float64
+    scale: np.ndarray          # (N, F) float64
+
+
+def aggregate_posterior(mu: np.ndarray, logvar: np.ndarray) -> LatentMixture:
+    """q(z) = mean_i q(z | x_i) of N shapes' posteriors, mu and logvar (N, F) each."""
+    mu, logvar = np.asarray(mu, np.float64), np.asarray(logvar, np.float64)
+    if mu.ndim != 2 or mu.shape != logvar.shape or len(mu) < 1:
+        raise ValueError(f"aggregate_posterior needs (N >= 1, F) means and log-variances (got {mu.shape}, {logvar.shape})")
+    return LatentMixture(mu, np.exp(0.5 * logvar))
+
+
+def draw(prior: LatentGaussian | LatentMixture, eps: np.ndarray, pick: np.ndarray | None = None) -> np.ndarray:
+    """Latents (n, F) float32 for standard normal draws eps (n, F).
+
+    A ``LatentGaussian``: ``mean + eps @ scale_tril.T``, so one eps gives corresponding draws
+    from any two Gaussians. A ``LatentMixture`` also needs pick (n,), uniform in [0, 1): draw k
+    takes component ``floor(pick_k N)``, ``mean_j + scale_j * eps_k``."""
+    eps = np.asarray(eps, np.float64)
+    if isinstance(prior, LatentGaussian):
+        return (prior.mean + eps @ prior.scale_tril.T).astype(np.float32)
+    if pick is None:
+        raise ValueError("drawing from a LatentMixture needs pick, one uniform number a draw")
+    n_components = len(prior.mean)
+    rows = np.minimum((np.asarray(pick, np.float64) * n_components).astype(np.int64), n_components - 1)
+    return (prior.mean[rows] + prior.scale[rows] * eps).astype(np.float32)

@@ -24,7 +24,7 @@ from typing import Any
 import yaml
 
 SECTIONS = ("data", "model", "train", "physics", "sample")
-LATENT_PRIORS = ("standard", "fitted")
+LATENT_PRIORS = ("standard", "fitted", "aggregate")
 DATA_SOURCES = ("synthetic", "files")
 DEFAULT_CONFIG_NAME = "synthetic_chair"
 
@@ -111,7 +111,8 @@ class SampleConfig:
     """Where ``sample`` (and the demo, the experiment) draws latents from."""
 
     # standard: z ~ N(0, I), StructureNet's; fitted: the Gaussian moment-matched to the training
-    # shapes' aggregate posterior (README, "The quick chairs")
+    # shapes' aggregate posterior (README, "The quick chairs"); aggregate: that mixture of
+    # posteriors itself (README, "The physics experiment")
     prior: str = "standard"
 
 

@@ -60,14 +60,17 @@ def _chunks(n: int, size: int):
         yield start, min(start + size, n)
 
 
-FITTED_PRIOR_FILE = "latent_prior_fitted.npz"  # in the checkpoint directory, written on first use
-FITTED_PRIOR_FILE_AVERAGED = "latent_prior_fitted_ema.npz"  # the same for the parameter average
+def prior_file(kind: str, averaged: bool) -> str:
+    """The file in the checkpoint directory that keeps its ``kind`` prior (fitted or aggregate),
+    for the trained parameters or their average, written on first use."""
+    return f"latent_prior_{kind}{'_ema' if averaged else ''}.npz"
 
 
 def latent_prior(model: TrainedModel, kind: str | None = None):
-    """The ``LatentGaussian`` to sample from: ``kind`` (default the run's ``sample.prior``)
-    ``"standard"`` is N(0, I); ``"fitted"`` is moment-matched to the posteriors of the run's
-    training split, computed once a checkpoint and kept beside it. Raises ``InferenceError``."""
+    """The prior to sample from: ``kind`` (default the run's ``sample.prior``) ``"standard"`` is
+    N(0, I); ``"fitted"`` the ``LatentGaussian`` moment-matched to the posteriors of the run's
+    training split; ``"aggregate"`` the ``LatentMixture`` of those posteriors. The last two are
+    computed once a checkpoint and kept beside it. Raises ``InferenceError``."""
     from jaxstruct.model import prior
     from jaxstruct.train.config import LATENT_PRIORS
 
@@ -77,13 +80,15 @@ def latent_prior(model: TrainedModel, kind: str | None = None):
     f = model.config.model.feature_size
     if kind == "standard":
         return prior.standard(f)
-    cached = os.path.join(model.checkpoint, FITTED_PRIOR_FILE_AVERAGED if model.averaged else FITTED_PRIOR_FILE)
+    kept = prior.LatentGaussian if kind == "fitted" else prior.LatentMixture
+    cached = os.path.join(model.checkpoint, prior_file(kind, model.averaged))
     if os.path.isfile(cached):
         with np.load(cached) as saved:
-            return prior.LatentGaussian(saved["mean"], saved["scale_tril"])
-    fitted = prior.fit_gaussian(*posteriors(model, _training_trees(model)))
+            return kept(*(saved[name] for name in kept._fields))
+    posterior = posteriors(model, _training_trees(model))
+    fitted = prior.fit_gaussian(*posterior) if kind == "fitted" else prior.aggregate_posterior(*posterior)
     try:
-        np.savez(cached, mean=fitted.mean, scale_tril=fitted.scale_tril)
+        np.savez(cached, **fitted._asdict())
     except OSError:
         pass  # a read-only checkpoint: fitted again next time
     return fitted
@@ -109,8 +114,10 @@ def sample_trees(model: TrainedModel, n: int, seed: int = 0, batch_size: int = D
     from jaxstruct.model.prior import draw
 
     # float32 whether or not float64 is on (the physics turns it on): the same seed, the same draws
-    eps = np.asarray(jax.random.normal(jax.random.key(seed), (n, model.config.model.feature_size), np.float32))
-    return decode_latents(model, draw(latent_prior(model, prior), eps), batch_size)
+    key = jax.random.key(seed)
+    eps = np.asarray(jax.random.normal(key, (n, model.config.model.feature_size), np.float32))
+    pick = np.asarray(jax.random.uniform(jax.random.fold_in(key, 1), (n,), np.float32))  # a mixture's components
+    return decode_latents(model, draw(latent_prior(model, prior), eps, pick), batch_size)
 
 
 def decode_latents(model: TrainedModel, z: np.ndarray, batch_size: int = DEFAULT_BATCH) -> list[Node]:
