@@ -1,9 +1,9 @@
 # The quick procedural run with MOI + Hover Penalty in the loss (Koch et al. 2021), as measured in
 # the README's physics experiment:
-#   jaxstruct experiment physics --config quick_chair_physics --out runs/exp_quick
+#   jaxstruct experiment physics --config quick_chair_physics --out runs/exp_quick   (about 50 minutes)
 # Everything else is configs/quick_chair.yaml. The paper's setting is one override away:
 #   physics.w_hp=1.0 physics.reach=0 physics.w_gap=0 physics.w_hover_gap=0 physics.decoding=teacher_forced
-#   physics.start_step=250 physics.warmup_steps=250 train.ema_decay=0
+#   physics.start_step=250 physics.warmup_steps=250 train.ema_decay=0 train.epochs=76 sample.prior=standard
 extends: quick_chair
 
 train:
@@ -11,6 +11,15 @@ train:
   # both models (README: hovering samples 79.7 -> 60.7 of 97 for the baseline, 30.7 -> 23.3 for
   # the physics model, over three sample seeds)
   ema_decay: 0.99
+  # 2200 steps for both models (quick_chair: 1900), so 700 physics steps from start_step 1500
+  # (README: the recon chamfer's cost 4.4 % -> 0.3 % at w_hover_gap 5)
+  epochs: 88
+
+sample:
+  # the training chairs' posteriors themselves, which the physics trains the decoder on, for both
+  # models (README, "What the physics model samples": hovering 10.7 -> 0.3 of 97 for the physics
+  # model, 64.3 -> 61.3 for the baseline); quick_chair's fitted Gaussian is sample.prior=fitted
+  prior: aggregate
 
 physics:
   enabled: true
@@ -20,7 +29,9 @@ physics:
   w_hp: 0.1
   reach: 0.08                # parts this close count as touching, and their loaded gaps ...
   w_gap: 0.5                 # ... are closed (the repair's gap term; 10 wrecked the reconstruction)
-  w_hover_gap: 1.0           # each hovering cluster's closest gap pulled shut (README: hovering 82 -> 29 of 97)
+  # each hovering cluster's closest gap pulled shut (README, "What the physics model samples": at
+  # 5 / 10 / 20, hovering 3.0 / 0.3 / 0.0 of 97 at recon chamfer +0.3 / +2.0 / +7.2 %)
+  w_hover_gap: 10.0
   decoding: posterior        # free decodings of the posterior samples: what the fitted prior samples
   decode_caps: data          # ... at the training chairs' sizes, not the model's caps (README: 2.16x, not 5.56x)
   max_parts: 0               # 0: the largest training chair's leaf count, bucketed (8, 12, 16, 24, ...)

@@ -53,7 +53,8 @@ def test_a_physics_config_extends_its_base_from_any_directory(tmp_path, monkeypa
     assert physics.physics.enabled and not base.physics.enabled
     assert physics.train.ema_decay == 0.99 and base.train.ema_decay == 0.0  # the recipe's parameter average
     assert (physics.data, physics.model, physics.train) == (base.data, base.model,
-                                                            dataclasses.replace(base.train, ema_decay=0.99))
+                                                            dataclasses.replace(base.train, ema_decay=0.99, epochs=88))
+    assert (physics.sample.prior, base.sample.prior) == ("aggregate", "fitted")
 
 
 def test_an_own_config_may_extend_a_shipped_one_by_name(tmp_path, monkeypatch):

@@ -104,11 +104,15 @@ def test_physics_configs_extend_their_base_and_turn_physics_on():
         # the measured recipe (README): the paper's MOI weight, HP at 0.1, gaps within reach closed
         assert (on.physics.w_moi, on.physics.w_hp, on.physics.fraction) == (1.0, 0.1, 1.0)
         assert (on.physics.reach, on.physics.w_gap, on.physics.decoding) == (0.08, 0.5, "posterior")
-        assert on.physics.w_hover_gap == 1.0  # each hovering cluster's closest gap closed (README)
+        assert on.physics.w_hover_gap == 10.0  # each hovering cluster's closest gap closed (README)
         assert on.physics.start_step % on.train.checkpoint_every == 0  # the experiment forks there
-        # and a parameter average for both of the experiment's models (README)
+        # a parameter average for both of the experiment's models, sampled from the training
+        # chairs' posteriors (README)
         assert (on.train.ema_decay, off.train.ema_decay) == (0.99, 0.0)
-        assert (on.data, on.model, on.train) == (off.data, off.model, dataclasses.replace(off.train, ema_decay=0.99))
+        assert on.sample.prior == "aggregate" and off.sample.prior != "aggregate"
+        longer = {"quick_chair_physics": 88}.get(name, off.train.epochs)  # a longer physics phase at the end
+        assert (on.data, on.model, on.train) == (off.data, off.model,
+                                                 dataclasses.replace(off.train, ema_decay=0.99, epochs=longer))
 
 
 def test_extends_merges_sections_and_reports_cycles(tmp_path):
