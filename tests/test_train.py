@@ -774,9 +774,8 @@ def test_fitted_and_aggregate_priors_are_the_training_posteriors_and_the_cli_sam
     np.testing.assert_allclose(mixture.scale, np.exp(0.5 * logvar.astype(np.float64)), rtol=1e-6)
     assert os.path.isfile(os.path.join(model.checkpoint, prior_file("aggregate", False)))
     pick = np.asarray(jax.random.uniform(jax.random.fold_in(jax.random.key(4), 1), (2,), np.float32))
-    aggregate = model.sample(2, seed=4, prior="aggregate")
+    aggregate = model.sample(2, seed=4, prior="aggregate")  # from the cached copy
     assert all(_same_shapes(a, b) for a, b in zip(aggregate, model.decode(draw(mixture, eps, pick))))
-    assert all(_same_shapes(a, b) for a, b in zip(aggregate, model.sample(2, seed=4, prior="aggregate")))  # cached
     assert _cli(["sample", "--checkpoint", str(run_dir), "--n", "2", "--seed", "4", "--prior", "fitted",
                  "--out", str(tmp_path / "cli")]) == 0
     written = [load_shape(tmp_path / "cli" / name) for name in sorted(os.listdir(tmp_path / "cli"))]

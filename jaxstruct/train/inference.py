@@ -86,12 +86,12 @@ def latent_prior(model: TrainedModel, kind: str | None = None):
         with np.load(cached) as saved:
             return kept(*(saved[name] for name in kept._fields))
     posterior = posteriors(model, _training_trees(model))
-    fitted = prior.fit_gaussian(*posterior) if kind == "fitted" else prior.aggregate_posterior(*posterior)
+    made = prior.fit_gaussian(*posterior) if kind == "fitted" else prior.aggregate_posterior(*posterior)
     try:
-        np.savez(cached, **fitted._asdict())
+        np.savez(cached, **made._asdict())
     except OSError:
-        pass  # a read-only checkpoint: fitted again next time
-    return fitted
+        pass  # a read-only checkpoint: made again next time
+    return made
 
 
 def _training_trees(model: TrainedModel) -> list[Node]:
