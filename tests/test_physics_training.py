@@ -253,7 +253,9 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
     gaps = physics_settings(load_config(None, ["physics.enabled=true", "physics.reach=0.08", "physics.w_gap=5",
                                                "physics.through_encoder=true", "physics.decoding=posterior",
                                                "physics.gap_power=1", "physics.clip_grad_norm=100",
-                                               "physics.w_hover_gap=2", "physics.hover_gap_tol=0.5"]), trees)
+                                               "physics.w_hover_gap=2", "physics.hover_gap_tol=0.5",
+                                               "physics.moi_loss=tension"]), trees)
+    assert (settings.moi_loss, gaps.moi_loss) == ("moi", "tension")
     assert (gaps.reach, gaps.w_gap, gaps.through_encoder, gaps.decoding) == (0.08, 5.0, True, "posterior")
     assert (gaps.gap_power, gaps.clip_grad_norm, gaps.w_hover_gap) == (1.0, 100.0, 2.0)
     assert (gaps.hover_contact().contact_tol, gaps.hover_contact().ground_tol) == (0.005, 0.01)
@@ -278,6 +280,8 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
         load_config(None, ["physics.fraction=0"])
     with pytest.raises(ConfigError, match="physics.decode_caps"):
         load_config(None, ["physics.decode_caps=none"])
+    with pytest.raises(ConfigError, match="physics.moi_loss"):
+        load_config(None, ["physics.moi_loss=sqrt"])
 
 
 def test_host_bridges_of_a_batch_with_no_scored_shape_are_empty():
@@ -366,3 +370,42 @@ def test_gap_term_brings_a_part_within_reach_down_onto_its_support():
     assert float(metrics["hovering"]) == 0.0
     assert float(metrics["hover_gap"]) == pytest.approx((0.008 - tol / 2) / float(length), rel=1e-4)
     assert float(grad[0, 3, 1]) == pytest.approx(1 / float(length), rel=1e-4)
+
+
+def _cantilever_term(moi_loss: str):
+    """The training term (MOI only, w_hp 0) of a column with an arm glued to its side, which
+    needs tension to hold up (MOI ~1e-5, the tension 7 % of the weight), as a function of the boxes."""
+    column, arm = [0, 0.5, 0, 0.2, 1.0, 0.2], [0.25, 0.8, 0, 0.3, 0.1, 0.1]
+    boxes = jnp.asarray(np.array([b + [1, 0, 0, 0, 1, 0] for b in (column, arm)], np.float64)[None])
+    settings = dataclasses.replace(SETTINGS, w_hp=0.0, moi_loss=moi_loss, max_parts=2, max_vertices=24)
+    leaves = lambda b: pl.LeafBoxes(b, jnp.ones((1, 2), bool), jnp.ones(1, bool))  # noqa: E731
+    return boxes, jax.jit(jax.value_and_grad(lambda b: pl.physics_term(leaves(b), settings), has_aux=True))
+
+
+def test_tension_loss_is_the_tension_share_and_keeps_its_pull_where_the_moi_fades():
+    """``moi_loss="tension"``: sqrt(MOI) / W with W the total box volume; its gradient is the
+    MOI's times 1 / (2 W sqrt(MOI)) (W held), here 3800x larger, and the MOI's matches central
+    differences; a standing shape (MOI 0) gets a finite, zero pull."""
+    pl.enable_float64()
+    boxes, moi_term = _cantilever_term("moi")
+    _, tension_term = _cantilever_term("tension")
+    (moi_value, metrics), moi_grad = moi_term(boxes)
+    (value, _), grad = tension_term(boxes)
+    moi, weight = float(metrics["moi"]), 0.2 * 1.0 * 0.2 + 0.3 * 0.1 * 0.1
+    assert 1e-6 < moi < 1e-4 and float(moi_value) == pytest.approx(moi, rel=1e-6)
+    assert float(value) == pytest.approx(np.sqrt(moi) / weight - pl.TENSION_FLOOR, rel=1e-6)
+    assert 0.05 < float(value) < 0.1
+    gain = 1 / (2 * weight * np.sqrt(moi))
+    assert gain > 1000
+    np.testing.assert_allclose(np.asarray(grad), gain * np.asarray(moi_grad), rtol=1e-4, atol=1e-9)
+    # with W held, the gradient is that of sqrt(MOI) / W0: the MOI's own gradient (central
+    # differences, the arm widening in z and lengthening in x) times the gain above
+    along = np.zeros(boxes.shape)
+    along[0, 1, 3], along[0, 1, 5] = 1.0, 0.5
+    h = 1e-5
+    plus, minus = float(moi_term(boxes + h * along)[0][0]), float(moi_term(boxes - h * along)[0][0])
+    assert (plus - minus) / (2 * h) == pytest.approx(float(jnp.sum(moi_grad * along)), rel=1e-3)
+    standing = boxes.at[0, 1].set(jnp.asarray([0, 1.05, 0, 0.3, 0.1, 0.3, 1, 0, 0, 0, 1, 0], jnp.float64))
+    (value, metrics), grad = tension_term(standing)  # the arm laid flat on the column's top
+    assert float(metrics["moi"]) < 1e-12 and float(value) < 1e-6
+    assert np.all(np.isfinite(np.asarray(grad))) and float(jnp.max(jnp.abs(grad))) < 1e-3

@@ -82,6 +82,7 @@ class PhysicsTrainConfig:
     enabled: bool = False
     w_moi: float = 1.0                 # the paper's weights
     w_hp: float = 1.0
+    moi_loss: str = "moi"              # moi (the paper's) | tension: sqrt(MOI) / weight, whose pull does not fade near 0 (README)
     decoding: str = "teacher_forced"   # teacher_forced | posterior | prior | both: which leaf boxes are scored (README)
     prior_samples: int = 0             # prior / both: free decodings of z ~ N(0, I) a step (0: batch_size)
     reach: float = 0.0                 # > 0: parts this close count as touching in the loss, and ...
@@ -408,7 +409,7 @@ def training_differences(a: RunConfig, b: RunConfig) -> list[str]:
 def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
     from jaxstruct.model.config import INIT_SCHEMES
-    from jaxstruct.train.physics_loss import DECODE_CAPS, DECODINGS, HOST_MODES, MAX_PARTS
+    from jaxstruct.train.physics_loss import DECODE_CAPS, DECODINGS, HOST_MODES, MAX_PARTS, MOI_LOSSES
     from jaxstruct.train.step import LR_SCHEDULES
 
     data, train, physics = config.data, config.train, config.physics
@@ -450,6 +451,7 @@ def validate_config(config: RunConfig, source: str) -> None:
         (isinstance(physics.gap_power, (int, float)) and 1 <= physics.gap_power <= 2, "physics.gap_power",
          "must be a number in [1, 2]"),
         (0 <= physics.reach <= 1, "physics.reach", "must be between 0 (off) and 1 (shape units)"),
+        (physics.moi_loss in MOI_LOSSES, "physics.moi_loss", f"must be one of {', '.join(MOI_LOSSES)}"),
         (physics.decoding in DECODINGS, "physics.decoding", f"must be one of {', '.join(DECODINGS)}"),
         (physics.host in HOST_MODES, "physics.host", f"must be one of {', '.join(HOST_MODES)}"),
         (physics.decode_caps in DECODE_CAPS, "physics.decode_caps", f"must be one of {', '.join(DECODE_CAPS)}"),

@@ -320,7 +320,7 @@ def physics_settings(config: RunConfig, train_trees: list):
     pl.enable_float64()
     max_parts = p.max_parts or pl.part_bucket(max(len(leaf_boxes(t)) for t in train_trees))
     decode_caps = pl.data_decode_caps(fit_spec(train_trees)) if p.decode_caps == "data" else None
-    return pl.PhysicsLossSettings(w_moi=p.w_moi, w_hp=p.w_hp, decoding=p.decoding,
+    return pl.PhysicsLossSettings(w_moi=p.w_moi, w_hp=p.w_hp, moi_loss=p.moi_loss, decoding=p.decoding,
                                   prior_samples=p.prior_samples, max_parts=max_parts,
                                   max_vertices=p.max_vertices or 12 * max_parts, fraction=p.fraction,
                                   start_step=p.start_step, warmup_steps=p.warmup_steps, host=p.host,

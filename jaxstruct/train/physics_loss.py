@@ -53,6 +53,12 @@ vertex of it; this pulls the one gap that decides whether the cluster stands. ``
 what counts as contact, where the decoder's noise undoes it (the ``hovering`` metric keeps the
 verdict's tolerances).
 
+``moi_loss="tension"``: ``w_moi`` weighs sqrt(MOI) / W, the tension's share of the shape's
+weight, instead of the MOI (``moi_loss_values``): the MOI's gradient is proportional to the
+tension, so once a decoder's shapes are nearly feasible it no longer pulls (a side-glued arm
+carrying 7 % of its weight in tension: MOI 1e-5, gradient 1e-4 per unit length), and a weight
+large enough to pull there over-pulls the infeasible tail.
+
 The interfaces are discrete (which box faces bound each interface polygon), so holding them
 fixed is exact almost everywhere: the gradient is that of the MOI with the contact structure
 of the current boxes, through the solver's implicit differentiation.
@@ -91,6 +97,8 @@ from jaxstruct.physics.system import UNIT_BOX, BridgeSlots, ContactStructure, em
 DECODINGS = ("teacher_forced", "posterior", "prior", "both")
 HOST_MODES = ("callback", "prepass")
 DECODE_CAPS = ("data", "model")  # the run config's physics.decode_caps
+MOI_LOSSES = ("moi", "tension")  # the run config's physics.moi_loss (``moi_loss_values``)
+TENSION_FLOOR = 1e-6  # ``moi_loss="tension"``: the share below which the term is quadratic (finite at MOI 0)
 MAX_PARTS = 64
 
 
@@ -100,6 +108,7 @@ class PhysicsLossSettings:
 
     w_moi: float = 1.0
     w_hp: float = 1.0
+    moi_loss: str = "moi"            # what w_moi weighs: the MOI, or the tension's share of the weight (``moi_loss_values``)
     decoding: str = "teacher_forced"
     prior_samples: int = 0           # prior / both: free decodings a step (0: one per batch row)
     max_parts: int = 16              # leaves a shape's physics holds; shapes with more are left out
@@ -321,6 +330,23 @@ def physics_results(leaves: LeafBoxes, structure: ContactStructure, config: Phys
     return batch_physics(leaves.boxes.astype(jnp.float64), structure, config)
 
 
+def moi_loss_values(moi: jax.Array, boxes: jax.Array, part_mask: jax.Array, kind: str) -> jax.Array:
+    """What ``w_moi`` weighs, per shape: moi (R,), boxes (R, P, 12), part_mask (R, P) → (R,).
+
+    ``"moi"``: the MOI itself (the paper's), the sum of squared tensions, in volume² units. Its
+    gradient, 2 t · dt, fades as the tension t does: a sample carrying 3 % of its weight in tension
+    gets a pull 30x weaker than one carrying 100 %.
+    ``"tension"``: sqrt(MOI) / W, the tension force's norm as a share of the shape's weight W
+    (held, as the gap terms' scales), dimensionless: its gradient, t · dt / |t| / W, keeps its size
+    down to ``TENSION_FLOOR``, below which it is quadratic, so it is finite where MOI = 0.
+    """
+    if kind == "moi":
+        return moi
+    weight = jax.vmap(lambda b, m: _held_scales(b, m)[0])(boxes, part_mask)
+    share2 = jnp.maximum(moi, 0.0) / weight**2
+    return jnp.sqrt(share2 + TENSION_FLOOR**2) - TENSION_FLOOR
+
+
 def _mean(values: jax.Array, include: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(include, values, 0.0)) / jnp.maximum(jnp.sum(include), 1)
 
@@ -338,7 +364,11 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings,
     result = physics_results(leaves, structure, physics)
     include = leaves.scored & fits
     moi, hover = _mean(result.moi, include), _mean(result.hover_penalty, include)
-    term = settings.w_moi * moi + settings.w_hp * hover
+    if settings.moi_loss == "moi":
+        term = settings.w_moi * moi + settings.w_hp * hover
+    else:
+        shares = moi_loss_values(result.moi, leaves.boxes.astype(jnp.float64), structure.part_mask, settings.moi_loss)
+        term = settings.w_moi * _mean(shares, include) + settings.w_hp * hover
     real = jnp.any(leaves.mask, axis=1)
     metrics = {"moi": moi.astype(jnp.float32), "hover_penalty": hover.astype(jnp.float32),
                "hovering": _mean(host.hovering.astype(jnp.float32), include).astype(jnp.float32),
@@ -386,6 +416,8 @@ class PhysicsLoss:
     def __init__(self, settings: PhysicsLossSettings, model_config: ModelConfig):
         if settings.decoding not in DECODINGS:
             raise ValueError(f"physics decoding must be one of {', '.join(DECODINGS)} (got {settings.decoding!r})")
+        if settings.moi_loss not in MOI_LOSSES:
+            raise ValueError(f"physics moi_loss must be one of {', '.join(MOI_LOSSES)} (got {settings.moi_loss!r})")
         if settings.host not in HOST_MODES:
             raise ValueError(f"physics host must be one of {', '.join(HOST_MODES)} (got {settings.host!r})")
         self.settings, self.model_config = settings, model_config
