@@ -254,8 +254,9 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
                                                "physics.through_encoder=true", "physics.decoding=posterior",
                                                "physics.gap_power=1", "physics.clip_grad_norm=100",
                                                "physics.w_hover_gap=2", "physics.hover_gap_tol=0.5",
-                                               "physics.moi_loss=tension"]), trees)
+                                               "physics.moi_loss=tension", "physics.clip_shape_grad_norm=10"]), trees)
     assert (settings.moi_loss, gaps.moi_loss) == ("moi", "tension")
+    assert (settings.clip_shape_grad_norm, gaps.clip_shape_grad_norm) == (0.0, 10.0)
     assert (gaps.reach, gaps.w_gap, gaps.through_encoder, gaps.decoding) == (0.08, 5.0, True, "posterior")
     assert (gaps.gap_power, gaps.clip_grad_norm, gaps.w_hover_gap) == (1.0, 100.0, 2.0)
     assert (gaps.hover_contact().contact_tol, gaps.hover_contact().ground_tol) == (0.005, 0.01)
@@ -280,6 +281,8 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
         load_config(None, ["physics.fraction=0"])
     with pytest.raises(ConfigError, match="physics.decode_caps"):
         load_config(None, ["physics.decode_caps=none"])
+    with pytest.raises(ConfigError, match="physics.clip_shape_grad_norm"):
+        load_config(None, ["physics.clip_shape_grad_norm=-1"])
     with pytest.raises(ConfigError, match="physics.moi_loss"):
         load_config(None, ["physics.moi_loss=sqrt"])
 
@@ -409,3 +412,27 @@ def test_tension_loss_is_the_tension_share_and_keeps_its_pull_where_the_moi_fade
     (value, metrics), grad = tension_term(standing)  # the arm laid flat on the column's top
     assert float(metrics["moi"]) < 1e-12 and float(value) < 1e-6
     assert np.all(np.isfinite(np.asarray(grad))) and float(jnp.max(jnp.abs(grad))) < 1e-3
+
+
+def test_clip_shape_grad_norm_caps_each_shapes_gradient_on_its_boxes_and_keeps_its_direction():
+    """``clip_shape_grad_norm``: two copies of the side-glued arm, the term their mean, so each
+    row of the gradient has norm g, half the shape's own gradient 2 g. The clip caps the shape's
+    own: at clip g each row is halved, in the same direction; a clip of 4 g changes nothing."""
+    pl.enable_float64()
+    boxes, _ = _cantilever_term("tension")
+    two = jnp.concatenate([boxes, boxes])
+    leaves = lambda b: pl.LeafBoxes(b, jnp.ones((2, 2), bool), jnp.ones(2, bool))  # noqa: E731
+
+    def grad_of(clip):
+        settings = dataclasses.replace(SETTINGS, w_hp=0.0, moi_loss="tension", max_parts=2, max_vertices=24,
+                                       clip_shape_grad_norm=clip)
+        return np.asarray(jax.jit(jax.grad(lambda b: pl.physics_term(leaves(b), settings)[0]))(two))
+
+    free = grad_of(0.0)
+    g = float(np.linalg.norm(free[0]))
+    assert g > 0.1 and float(np.linalg.norm(free[1])) == pytest.approx(g, rel=1e-9)
+    clipped = grad_of(g)
+    for row in (0, 1):
+        assert float(np.linalg.norm(clipped[row])) == pytest.approx(g / 2, rel=1e-5)
+        np.testing.assert_allclose(clipped[row], free[row] / 2, rtol=1e-5, atol=1e-12)
+    np.testing.assert_allclose(grad_of(4 * g), free, rtol=1e-9, atol=0)

@@ -90,6 +90,7 @@ class PhysicsTrainConfig:
     gap_power: float = 2.0             # 2: squared excess gaps (the repair's); 1: linear (an even pull at every gap)
     through_encoder: bool = False      # the physics gradient also trains the encoder, through z (README)
     clip_grad_norm: float = 0.0        # > 0: from start_step, gradients of larger global norm are scaled down to it
+    clip_shape_grad_norm: float = 0.0  # > 0: each shape's MOI + HP gradient on its leaf boxes is clipped to this (README)
     w_hover_gap: float = 0.0           # each hovering cluster's closest gap (verdict's tolerances) is closed with this weight
     hover_gap_tol: float = 1.0         # < 1: ... its clusters found with the verdict's tolerances times this (README)
     # posterior / prior / both: the free decodings' caps; data: the training data's node count,
@@ -446,6 +447,7 @@ def validate_config(config: RunConfig, source: str) -> None:
         (physics.w_moi >= 0 and physics.w_hp >= 0, "physics.w_moi/w_hp", "must be non-negative"),
         (physics.w_gap >= 0, "physics.w_gap", "must be non-negative"),
         (physics.clip_grad_norm >= 0, "physics.clip_grad_norm", "must be non-negative (0: off)"),
+        (physics.clip_shape_grad_norm >= 0, "physics.clip_shape_grad_norm", "must be non-negative (0: off)"),
         (physics.w_hover_gap >= 0, "physics.w_hover_gap", "must be non-negative"),
         (0 < physics.hover_gap_tol <= 1, "physics.hover_gap_tol", "must be in (0, 1]"),
         (isinstance(physics.gap_power, (int, float)) and 1 <= physics.gap_power <= 2, "physics.gap_power",

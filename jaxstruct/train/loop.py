@@ -326,7 +326,8 @@ def physics_settings(config: RunConfig, train_trees: list):
                                   start_step=p.start_step, warmup_steps=p.warmup_steps, host=p.host,
                                   physics=pl.PhysicsConfig(exact=p.exact), reach=p.reach, w_gap=p.w_gap,
                                   gap_power=p.gap_power, through_encoder=p.through_encoder,
-                                  clip_grad_norm=p.clip_grad_norm, w_hover_gap=p.w_hover_gap,
+                                  clip_grad_norm=p.clip_grad_norm, clip_shape_grad_norm=p.clip_shape_grad_norm,
+                                  w_hover_gap=p.w_hover_gap,
                                   hover_gap_tol=p.hover_gap_tol, decode_caps=decode_caps)
 
 

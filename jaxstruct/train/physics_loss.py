@@ -59,6 +59,14 @@ tension, so once a decoder's shapes are nearly feasible it no longer pulls (a si
 carrying 7 % of its weight in tension: MOI 1e-5, gradient 1e-4 per unit length), and a weight
 large enough to pull there over-pulls the infeasible tail.
 
+``clip_shape_grad_norm`` > 0: each shape's gradient of the solved terms (MOI, HP, and the gap
+term's loads) on its leaf boxes is clipped to this norm (``clip_row_gradients``), before it
+reaches the decoder. The MOI is steep where two parts barely meet at an edge: on posterior
+decodings of the baseline at step 1500, the tension share's gradient on a shape's boxes has
+median norm 0.5, 99th percentile 270 (a bar 0.003 beside the seat's edge and 0.008 above it:
+its share changes 5 % for a 1e-4 slide, central differences agree), and those few shapes set
+the step's gradient norm.
+
 The interfaces are discrete (which box faces bound each interface polygon), so holding them
 fixed is exact almost everywhere: the gradient is that of the MOI with the contact structure
 of the current boxes, through the solver's implicit differentiation.
@@ -123,6 +131,7 @@ class PhysicsLossSettings:
     gap_power: float = 2.0           # the gap term's power of the excess gap (``moi.gap_penalty``)
     through_encoder: bool = False    # the physics gradient reaches the encoder through z (module docstring)
     clip_grad_norm: float = 0.0      # > 0: the step's gradient norm is clipped to this while the physics is on
+    clip_shape_grad_norm: float = 0.0  # > 0: each shape's gradient of the solved terms on its boxes is clipped to this
     w_hover_gap: float = 0.0         # each hovering cluster's closest gap is closed with this weight (module docstring)
     hover_gap_tol: float = 1.0       # ... the clusters found with the verdict's tolerances times this
     # free decodings (posterior / prior / both) run with these caps (node budget, level width,
@@ -325,6 +334,26 @@ def host_physics_callback(leaves: LeafBoxes, settings: PhysicsLossSettings) -> H
 
 # ----------------------------------------------------------------------------- the loss
 
+@jax.custom_vjp
+def clip_row_gradients(x: jax.Array, max_norm: jax.Array) -> jax.Array:
+    """The identity on x (R, ...), whose backward pass scales each row's cotangent down to norm
+    ``max_norm`` (R,) where it is larger (per-shape gradient clipping)."""
+    return x
+
+
+def _clip_rows_fwd(x, max_norm):
+    return x, max_norm
+
+
+def _clip_rows_bwd(max_norm, cotangent):
+    norm = jnp.sqrt(jnp.sum(cotangent.reshape(cotangent.shape[0], -1) ** 2, axis=1))
+    scale = jnp.minimum(1.0, max_norm / jnp.maximum(norm, 1e-30)).astype(cotangent.dtype)
+    return cotangent * scale.reshape((-1,) + (1,) * (cotangent.ndim - 1)), jnp.zeros_like(max_norm)
+
+
+clip_row_gradients.defvjp(_clip_rows_fwd, _clip_rows_bwd)
+
+
 def physics_results(leaves: LeafBoxes, structure: ContactStructure, config: PhysicsConfig) -> PhysicsResult:
     """MOI, Hover Penalty and forces of R shapes in float64 (a leading R axis)."""
     return batch_physics(leaves.boxes.astype(jnp.float64), structure, config)
@@ -361,8 +390,12 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings,
     host = host_physics_callback(leaves, settings) if inputs is None else inputs
     structure, fits = host.structure, host.fits
     physics = settings.solved_physics()
-    result = physics_results(leaves, structure, physics)
     include = leaves.scored & fits
+    solved = leaves
+    if settings.clip_shape_grad_norm > 0:  # the term is a mean: each shape's row carries 1 / n of it
+        per_row = settings.clip_shape_grad_norm / jnp.maximum(jnp.sum(include), 1).astype(leaves.boxes.dtype)
+        solved = leaves._replace(boxes=clip_row_gradients(leaves.boxes, jnp.broadcast_to(per_row, include.shape)))
+    result = physics_results(solved, structure, physics)
     moi, hover = _mean(result.moi, include), _mean(result.hover_penalty, include)
     if settings.moi_loss == "moi":
         term = settings.w_moi * moi + settings.w_hp * hover
