@@ -25,7 +25,7 @@ from jaxstruct.train.step import init_train_state, make_eval_step, make_optimize
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 
 _encode = jax.jit(encode, static_argnums=2)
-N_OVERFIT_STEPS = 1500  # He init at lr 2e-3: three distinct reconstructions from about step 750 (stop 23), not yet at 1000 on this machine (stop 24)
+N_OVERFIT_STEPS = 1500  # He init at lr 2e-3: distinct reconstructions from step ~750 in stop 23; not yet at 1000 here
 
 
 # ----------------------------------------------------------------------------- shapes

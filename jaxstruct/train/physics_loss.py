@@ -56,7 +56,7 @@ verdict's tolerances).
 ``moi_loss="tension"``: ``w_moi`` weighs sqrt(MOI) / W, the tension's share of the shape's
 weight, instead of the MOI (``moi_loss_values``): the MOI's gradient is proportional to the
 tension, so once a decoder's shapes are nearly feasible it no longer pulls (a side-glued arm
-carrying 7 % of its weight in tension: MOI 1e-5, gradient 1e-4 per unit length), and a weight
+carrying 7 % of its weight in tension: MOI 1e-5, gradient at most 2e-4 per unit length), and a weight
 large enough to pull there over-pulls the infeasible tail.
 
 ``clip_shape_grad_norm`` > 0: each shape's gradient of the solved terms (MOI, HP, and the gap
@@ -397,11 +397,8 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings,
         solved = leaves._replace(boxes=clip_row_gradients(leaves.boxes, jnp.broadcast_to(per_row, include.shape)))
     result = physics_results(solved, structure, physics)
     moi, hover = _mean(result.moi, include), _mean(result.hover_penalty, include)
-    if settings.moi_loss == "moi":
-        term = settings.w_moi * moi + settings.w_hp * hover
-    else:
-        shares = moi_loss_values(result.moi, leaves.boxes.astype(jnp.float64), structure.part_mask, settings.moi_loss)
-        term = settings.w_moi * _mean(shares, include) + settings.w_hp * hover
+    weighed = moi_loss_values(result.moi, leaves.boxes.astype(jnp.float64), structure.part_mask, settings.moi_loss)
+    term = settings.w_moi * _mean(weighed, include) + settings.w_hp * hover
     real = jnp.any(leaves.mask, axis=1)
     metrics = {"moi": moi.astype(jnp.float32), "hover_penalty": hover.astype(jnp.float32),
                "hovering": _mean(host.hovering.astype(jnp.float32), include).astype(jnp.float32),
