@@ -25,7 +25,7 @@ from jaxstruct.train.step import init_train_state, make_eval_step, make_optimize
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 
 _encode = jax.jit(encode, static_argnums=2)
-N_OVERFIT_STEPS = 1500  # He init at lr 2e-3: distinct reconstructions from step ~750 in stop 23; not yet at 1000 here
+N_OVERFIT_STEPS = 1500  # He init, lr 2e-3, existence-aware matching: no slot changes hands after step ~1250
 
 
 # ----------------------------------------------------------------------------- shapes
@@ -157,10 +157,12 @@ def eval_step(config):
 
 @pytest.fixture(scope="module")
 def trained(config, batch):
-    """A few hundred steps on the three shapes (shared by the overfit, NaN-guard and sampling tests)."""
+    """1500 steps on the three shapes as an autoencoder, the children matched to slots on box and
+    existence (``match_existence``; shared by the overfit, NaN-guard and sampling tests)."""
     probe = lambda params, b, fwd, key, inputs: (0.0 * jnp.mean(fwd.decoded.node_box), {"probe": jnp.mean(fwd.decoded.node_box)})  # noqa: E731
     optimizer = make_optimizer(lr=2e-3, weight_decay=0.0)
-    step = make_train_step(dataclasses.replace(config, variational=False), optimizer, extra_loss=probe)
+    step = make_train_step(dataclasses.replace(config, variational=False, match_existence=True), optimizer,
+                           extra_loss=probe)
     state = init_train_state(jax.random.key(1), config, optimizer)
     history = []
     for _ in range(N_OVERFIT_STEPS):
@@ -382,6 +384,30 @@ def test_box_loss_zero_at_ground_truth_and_matching_recovers_permutation():
     assert sorted(gt_to_slot.tolist()) == list(range(10))
 
 
+def test_existence_aware_matching_takes_the_slot_the_existence_loss_prefers():
+    """``match_existence``: a child whose box two slots predict almost equally well (box costs
+    d and d + e) goes to the slot whose existence logit is higher by more than e / ratio, the
+    existence BCE it saves (-l_j a slot); with the box cost alone (StructureNet's) to the
+    closer slot. The cost is the box loss plus ratio times the decided existence loss, exactly."""
+    gt = jnp.asarray(_random_boxes(np.random.default_rng(4), 2))
+    near = gt.at[0, 0].add(0.01)   # slot 0 predicts child 0 a little off ...
+    far = gt.at[0, 0].add(0.02)    # ... slot 1 further off; slot 2 predicts child 1 exactly
+    slots = jnp.stack([near[0], far[0], gt[1]])[None]
+    children = jnp.concatenate([gt, jnp.asarray(_random_boxes(np.random.default_rng(5), 1))])[None]
+    exists = jnp.asarray([[True, True, False]])
+    match = jax.jit(match_children, static_argnums=4)
+    assert np.asarray(match(children, exists, slots))[0, :2].tolist() == [0, 2]
+    d = boxes.box_distance_value(slots[0, :2], gt[0][None].repeat(2, 0))
+    margin = float(d[1] - d[0])  # slot 1's extra box cost for child 0
+    assert margin > 0
+    ratio = 0.05  # loss_weight_exists / loss_weight_box
+    for gap, expected in ((1.5 * margin / ratio, 1), (0.5 * margin / ratio, 0)):
+        logits = jnp.asarray([[0.0, gap, 3.0]])  # slot 1 believed to exist by `gap` nats more
+        assert np.asarray(match(children, exists, slots, logits, ratio))[0, 0] == expected, gap
+    config = ModelConfig()
+    assert not config.match_existence  # StructureNet's box cost by default
+
+
 @jax.jit
 def _recovered_map_error(affine, box_a, edge_type):
     box_b = boxes.map_box(affine, box_a)
@@ -532,23 +558,25 @@ def test_overfit_drives_reconstruction_down(trained):
     # the median of the last 50 steps: Adam at this learning rate has the odd spike when
     # a matching flips
     last = np.median([h["recon"] for h in history[-50:]])
-    assert last < first / 8, (first, last)  # about 14x on x86 CPU
+    # measured: 49 -> 0.5; with StructureNet's box-only matching 61 -> 12, where it stops
+    assert last < first / 30, (first, last)
     assert all(h["skipped"] == 0 for h in history)
     assert "probe" in history[-1]  # the extra_loss hook reports its metrics
 
 
 @pytest.mark.slow
 def test_overfit_shapes_reconstruct_to_distinct_trees(trained, config, batch, trees):
-    """The decoder must read the code: with PyTorch's init the three chairs' codes are nearly
-    collinear (measured: |mu| ratios 1.00 / 1.08 / 1.04) and all three decode to one 7-leaf
-    tree even after 2000 steps, with a teacher-forced loss of 5.4 (slot existence at the
-    marginal probabilities of the three shapes)."""
+    """The decoder must read the code, and fit what it reads: the three chairs decode to three
+    trees with the data's leaf counts (6 / 7 / 11). With PyTorch's init the three codes are
+    nearly collinear (|mu| ratios 1.00 / 1.08 / 1.04) and all decode to one 7-leaf tree. With
+    StructureNet's box-only matching (``match_existence`` off) the trees differ but their leaf
+    counts wander from one checkpoint to the next (every 250 steps from 1500 to 3000: 8/8/9,
+    5/7/4, 11/3/12, 5/8/10, 3/3/11, 8/10/12, 4/9/9): children change slot in half the steps, and
+    the loss stops near 12."""
     state, _, _ = trained
     recon = reconstruct(state.params, batch, dataclasses.replace(config, variational=False))
     assert len({structure_signature(r) for r in recon}) == 3
-    # the armchair (11 leaves) decodes to the largest tree, as in the data
-    leaves = [sum(1 for _ in iter_leaves(r)) for r in recon]
-    assert leaves[2] > max(leaves[:2]), leaves
+    assert [sum(1 for _ in iter_leaves(r)) for r in recon] == [sum(1 for _ in iter_leaves(t)) for t in trees] == [6, 7, 11]
 
 
 def _check_valid(tree: Node, sem) -> None:

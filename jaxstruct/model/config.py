@@ -56,6 +56,12 @@ class ModelConfig:
     loss_weight_sym: float = 1.0
     loss_weight_adj: float = 1.0
     unused_box_weight: float = 0.01
+    # the teacher-forced matching of ground-truth children to slots weighs the existence loss it
+    # decides beside the box loss (``decoder.match_children``); False: StructureNet's box cost.
+    # With the box cost alone a slot trained not to exist whose box drifts near a child's takes
+    # it: on the three chairs of the overfit test, children change slot in 49 % of the steps and
+    # every jump of the loss by more than 5 follows one, so the loss stops falling near 12
+    match_existence: bool = False
     exists_threshold: float = 0.5
     edge_threshold: float = 0.5
     leaf_threshold: float = 0.5

@@ -217,13 +217,19 @@ def decode_children(params: dict, latent: jax.Array, graph_valid: jax.Array,
                       edges_over_budget=edges.over_budget)
 
 
-def match_children(gt_boxes: jax.Array, gt_exists: jax.Array, slot_boxes: jax.Array) -> jax.Array:
+def match_children(gt_boxes: jax.Array, gt_exists: jax.Array, slot_boxes: jax.Array,
+                   slot_exists_logits: jax.Array | None = None, exists_per_box: float = 0.0) -> jax.Array:
     """Hungarian matching of ground-truth children to predicted slots, per graph.
 
     gt_boxes (..., C, 12), gt_exists (..., C), slot_boxes (..., C, 12) -> (..., C) slot index
-    of every ground-truth child (padding children get the left-over slots). Cost: the box loss.
+    of every ground-truth child (padding children get the left-over slots). Cost: the box loss
+    (StructureNet's); with ``slot_exists_logits`` (..., C), also ``exists_per_box`` times the
+    existence loss the match decides: taking slot j for a real child changes its existence
+    BCE from softplus(l_j) to softplus(-l_j), by -l_j (``ModelConfig.match_existence``).
     """
     cost = box_distance_value(slot_boxes[..., None, :, :], gt_boxes[..., :, None, :])  # (..., gt, slot)
+    if slot_exists_logits is not None:
+        cost = cost - exists_per_box * jax.lax.stop_gradient(slot_exists_logits)[..., None, :]
     cost = jnp.where(gt_exists[..., :, None], cost, 0.0)
     c = cost.shape[-1]
     flat = cost.reshape(-1, c, c)
@@ -247,7 +253,8 @@ def teacher_forced(params: dict, z: jax.Array, batch: TreeBatch, config: ModelCo
         valid = (parents >= 0) & jnp.asarray(batch.shape_valid)[:, None]
         slots = decode_children(params, structure.gather_nodes(latent, parents), valid, config)
         slot_box = decode_box(params, slots.features)
-        gt_to_slot = match_children(structure.gather_nodes(gt_box, children), children >= 0, slot_box)
+        existence = (slots.exists_logits, config.loss_weight_exists / config.loss_weight_box) if config.match_existence else ()
+        gt_to_slot = match_children(structure.gather_nodes(gt_box, children), children >= 0, slot_box, *existence)
         child_latent = jnp.take_along_axis(slots.features, gt_to_slot[..., None], axis=-2)
         latent = structure.scatter_nodes(latent, children, child_latent)
         return latent, (slot_box, slots.exists_logits, slots.sem_logits, slots.edge_logits, gt_to_slot)
