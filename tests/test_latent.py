@@ -170,9 +170,6 @@ def test_pairwise_posterior_kl_is_the_gaussian_kl():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured: after 500 steps on these three chairs the closest two "
-                   "posteriors are 0.01 nats apart and the three decode to 1 tree (with StructureNet's "
-                   "init the same); the quick chairs' model is not collapsed (README), this tiny one is (issue 7)")
 def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes():
     """A VAE trained on three distinct chairs, with the quick config's settings (He init, a
     narrow initial posterior, KL warm-up), must keep codes that tell them apart: every
@@ -181,6 +178,11 @@ def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes():
     the posterior means. (Counting "active units", Var over shapes of mu_d > 0.01, was
     misleading here: 0 to 13 of them come and go between checkpoints of runs whose posteriors
     overlap to 0.01-0.07 nats.)
+
+    The children are matched to slots on box and existence (``match_existence``): measured at
+    step 1000, the closest two posteriors 6.2 nats apart and the three decodings 6 / 7 / 11
+    leaves, the data's; with StructureNet's box-only matching 0.001 nats and two trees (at 500
+    steps 0.009 nats, one tree: this test was a strict xfail on it).
     """
     from test_model import armchair, simple_chair
 
@@ -193,7 +195,8 @@ def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes():
     spec = fit_spec(trees, TreeSpec())
     batch = trees_to_batch(trees, spec)
     config = ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth, encoder_init="he",
-                         decoder_init="he", posterior_logvar_init=-6.0, decode_max_nodes=40, decode_level_width=6)
+                         decoder_init="he", posterior_logvar_init=-6.0, decode_max_nodes=40, decode_level_width=6,
+                         match_existence=True)
     optimizer = make_optimizer(lr=2e-3)
     step = make_train_step(config, optimizer, kl_warmup_steps=250)
     state = init_train_state(jax.random.key(1), config, optimizer)
@@ -205,4 +208,4 @@ def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes():
     assert len({structure_signature(t) for t in decoded}) == 3
 
 
-N_VAE_STEPS = 500
+N_VAE_STEPS = 1000
