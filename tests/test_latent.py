@@ -172,7 +172,7 @@ def test_pairwise_posterior_kl_is_the_gaussian_kl():
 @pytest.mark.slow
 def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes():
     """A VAE trained on three distinct chairs, with the quick config's settings (He init, a
-    narrow initial posterior, KL warm-up), must keep codes that tell them apart: every
+    narrow initial posterior, KL warm-up) and existence-aware matching, must keep codes that tell them apart: every
     posterior at least 1 nat (KL) from the others', so a code drawn for one chair is at least
     e times likelier under its own posterior on average, and three distinct free decodings of
     the posterior means. (Counting "active units", Var over shapes of mu_d > 0.01, was

@@ -388,7 +388,7 @@ def test_existence_aware_matching_takes_the_slot_the_existence_loss_prefers():
     """``match_existence``: a child whose box two slots predict almost equally well (box costs
     d and d + e) goes to the slot whose existence logit is higher by more than e / ratio, the
     existence BCE it saves (-l_j a slot); with the box cost alone (StructureNet's) to the
-    closer slot. The cost is the box loss plus ratio times the decided existence loss, exactly."""
+    closer slot: the flip sits between 0.5 and 1.5 times e / ratio, so sign and ratio both count."""
     gt = jnp.asarray(_random_boxes(np.random.default_rng(4), 2))
     near = gt.at[0, 0].add(0.01)   # slot 0 predicts child 0 a little off ...
     far = gt.at[0, 0].add(0.02)    # ... slot 1 further off; slot 2 predicts child 1 exactly
