@@ -45,7 +45,7 @@ def tiny_experiment(tmp_path_factory):
 # Longest first (the xdist workers take whole files, ``--dist loadfile``): the files whose
 # tests compile or train the most start at once, instead of one of them starting last.
 HEAVY_FIRST = ("test_physics_train_steps.py", "test_demo.py", "test_physics_training.py", "test_notebooks.py",
-               "test_train.py", "test_model.py", "test_latent.py", "test_physics.py")
+               "test_train.py", "test_model.py", "test_physics.py")
 
 
 def pytest_collection_modifyitems(items):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 import jax
@@ -18,14 +17,14 @@ from jaxstruct.model import boxes, losses
 from jaxstruct.model import decoder as dec
 from jaxstruct.model.decoder import match_children
 from jaxstruct.model.vae import ModelConfig, decode, decoded_to_trees, encode, init_params, loss_fn, reconstruct
-from jaxstruct.eval.posterior import structure_signature
+from jaxstruct.eval.posterior import posterior_statistics, structure_signature
 from jaxstruct.shape import Edge, Node, count_nodes, iter_leaves, iter_nodes, make_box, make_leaf, make_node
 from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
 
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 
 _encode = jax.jit(encode, static_argnums=2)
-N_OVERFIT_STEPS = 1500  # He init, lr 2e-3, existence-aware matching: no slot changes hands after step ~1250
+N_OVERFIT_STEPS = 1000  # measured: the closest two posteriors 0.57 nats apart at step 750, 12.4 at 1000
 
 
 # ----------------------------------------------------------------------------- shapes
@@ -135,9 +134,11 @@ def spec(trees):
 
 @pytest.fixture(scope="module")
 def config(spec):
-    # He init: with StructureNet's the overfit test's chairs decode alike (see its test)
-    return ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth,
-                       decode_max_nodes=40, decode_level_width=6, encoder_init="he", decoder_init="he")
+    # The quick config's settings (He init: with StructureNet's the overfit test's chairs decode
+    # alike, see its test; a narrow initial posterior) and existence-aware matching
+    return ModelConfig(feature_size=32, hidden_size=32, max_depth=spec.max_depth, decode_max_nodes=40,
+                       decode_level_width=6, encoder_init="he", decoder_init="he", posterior_logvar_init=-6.0,
+                       match_existence=True)
 
 
 @pytest.fixture(scope="module")
@@ -157,12 +158,12 @@ def eval_step(config):
 
 @pytest.fixture(scope="module")
 def trained(config, batch):
-    """1500 steps on the three shapes as an autoencoder, the children matched to slots on box and
-    existence (``match_existence``; shared by the overfit, NaN-guard and sampling tests)."""
+    """The VAE trained 1000 steps on the three shapes (lr 2e-3, a 250-step KL warm-up), the
+    children matched to slots on box and existence (``match_existence``): one training for the
+    overfit, posterior-collapse, NaN-guard and sampling tests."""
     probe = lambda params, b, fwd, key, inputs: (0.0 * jnp.mean(fwd.decoded.node_box), {"probe": jnp.mean(fwd.decoded.node_box)})  # noqa: E731
     optimizer = make_optimizer(lr=2e-3, weight_decay=0.0)
-    step = make_train_step(dataclasses.replace(config, variational=False, match_existence=True), optimizer,
-                           extra_loss=probe)
+    step = make_train_step(config, optimizer, kl_warmup_steps=250, extra_loss=probe)
     state = init_train_state(jax.random.key(1), config, optimizer)
     history = []
     for _ in range(N_OVERFIT_STEPS):
@@ -558,7 +559,8 @@ def test_overfit_drives_reconstruction_down(trained):
     # the median of the last 50 steps: Adam at this learning rate has the odd spike when
     # a matching flips
     last = np.median([h["recon"] for h in history[-50:]])
-    # measured: 49 -> 0.5; with StructureNet's box-only matching 61 -> 12, where it stops
+    # measured: 227 -> 4.5 (an autoencoder: 49 -> 0.5 in 1500 steps; with StructureNet's
+    # box-only matching 61 -> 12, where it stops)
     assert last < first / 30, (first, last)
     assert all(h["skipped"] == 0 for h in history)
     assert "probe" in history[-1]  # the extra_loss hook reports its metrics
@@ -566,17 +568,35 @@ def test_overfit_drives_reconstruction_down(trained):
 
 @pytest.mark.slow
 def test_overfit_shapes_reconstruct_to_distinct_trees(trained, config, batch, trees):
-    """The decoder must read the code, and fit what it reads: the three chairs decode to three
-    trees with the data's leaf counts (6 / 7 / 11). With PyTorch's init the three codes are
-    nearly collinear (|mu| ratios 1.00 / 1.08 / 1.04) and all decode to one 7-leaf tree. With
-    StructureNet's box-only matching (``match_existence`` off) the trees differ but their leaf
-    counts wander from one checkpoint to the next (every 250 steps from 1500 to 3000: 8/8/9,
-    5/7/4, 11/3/12, 5/8/10, 3/3/11, 8/10/12, 4/9/9): children change slot in half the steps, and
-    the loss stops near 12."""
+    """The decoder must read the code, and fit what it reads: the three chairs' posterior means
+    decode to three trees with the data's leaf counts (6 / 7 / 11; measured at step 750: 7 / 7 /
+    10, two trees). With PyTorch's init the three codes are nearly collinear (|mu| ratios 1.00 /
+    1.08 / 1.04) and all decode to one 7-leaf tree. With StructureNet's box-only matching
+    (``match_existence`` off; an autoencoder) the trees differ but their leaf counts wander from one
+    checkpoint to the next (every 250 steps from 1500 to 3000: 8/8/9, 5/7/4, 11/3/12, 5/8/10,
+    3/3/11, 8/10/12, 4/9/9): children change slot in half the steps, and the loss stops near 12."""
     state, _, _ = trained
-    recon = reconstruct(state.params, batch, dataclasses.replace(config, variational=False))
+    recon = reconstruct(state.params, batch, config)
     assert len({structure_signature(r) for r in recon}) == 3
     assert [sum(1 for _ in iter_leaves(r)) for r in recon] == [sum(1 for _ in iter_leaves(t)) for t in trees] == [6, 7, 11]
+
+
+@pytest.mark.slow
+def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes(trained, config, batch):
+    """A VAE trained on three distinct chairs, with the quick config's settings (He init, a
+    narrow initial posterior, KL warm-up) and existence-aware matching, must keep codes that tell
+    them apart: every posterior at least 1 nat (KL) from the others', so a code drawn for one
+    chair is at least e times likelier under its own posterior on average (the distinct free
+    decodings of their means: the test above). Counting "active units", Var over shapes of
+    mu_d > 0.01, was misleading here: 0 to 13 of them come and go between checkpoints of runs
+    whose posteriors overlap to 0.01-0.07 nats.
+
+    Measured: the closest two posteriors 0.06 nats apart at step 500, 0.57 at 750, 12.4 at 1000;
+    with StructureNet's box-only matching 0.001 nats and two trees at 1000 steps, 0.009 nats and
+    one tree at 500 (this test was a strict xfail on it)."""
+    state, _, _ = trained
+    mu, logvar = (np.asarray(a) for a in _encode(state.params, batch, config))
+    assert posterior_statistics(mu, logvar)["min_pairwise_kl"] >= 1.0
 
 
 def _check_valid(tree: Node, sem) -> None:
@@ -595,14 +615,13 @@ def _check_valid(tree: Node, sem) -> None:
 @pytest.mark.slow
 def test_sampling_and_reconstruction_give_valid_hierarchies(trained, config, batch, sem, trees):
     state, _, _ = trained
-    recon_config = dataclasses.replace(config, variational=False)
-    recon = reconstruct(state.params, batch, recon_config)
+    recon = reconstruct(state.params, batch, config)
     assert len(recon) == 3
     for tree in recon:
         _check_valid(tree, sem)
     assert all(r.label == "chair" and not r.is_leaf for r in recon)
     z = jax.random.normal(jax.random.key(7), (6, config.feature_size))
-    decoded = jax.jit(decode, static_argnums=2)(state.params, z, recon_config)
+    decoded = jax.jit(decode, static_argnums=2)(state.params, z, config)
     sampled = decoded_to_trees(decoded, sem)
     assert len(sampled) == 6
     for tree in sampled:
