@@ -48,6 +48,19 @@ HEAVY_FIRST = ("test_physics_train_steps.py", "test_demo.py", "test_physics_trai
                "test_train.py", "test_model.py", "test_physics.py")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _compile_bound_module(request):
+    """XLA's optimisations off while a ``COMPILE_BOUND = True`` module runs (its fixtures too):
+    its tests compile many programs and run each a few times (``tiny_runs.xla_optimisations_off``)."""
+    if not getattr(request.module, "COMPILE_BOUND", False):
+        yield
+        return
+    from tiny_runs import xla_optimisations_off
+
+    with xla_optimisations_off():
+        yield
+
+
 def pytest_collection_modifyitems(items):
     def rank(item):
         name = os.path.basename(str(item.fspath))

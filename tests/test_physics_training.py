@@ -19,6 +19,9 @@ from jaxstruct.shape import count_nodes, leaf_boxes
 from jaxstruct.train import physics_loss as pl
 from jaxstruct.train.step import make_eval_step
 
+# compiles a physics loss for each setting and runs it a few times: XLA's optimisations off (conftest)
+COMPILE_BOUND = True
+
 SETTINGS = pl.PhysicsLossSettings(decoding="teacher_forced", max_parts=8, max_vertices=96)
 
 

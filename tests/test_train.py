@@ -21,6 +21,8 @@ from jaxstruct.train.config import ConfigError, config_to_dict, default_config, 
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(REPO, "configs")
+# tiny runs of a few steps each, compiled anew for each config: XLA's optimisations off (conftest)
+COMPILE_BOUND = True
 EXAMPLE = os.path.join(REPO, "tests", "data", "partnet_chair_example.json")
 
 from tiny_runs import FORK_STEP, metrics_rows, tiny_config as make_tiny_config  # noqa: E402

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import fcntl
 import os
@@ -31,6 +32,23 @@ def compile_bound_xla_flags(extra: str = "") -> str:
     return " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0", extra]))
 
 
+@contextlib.contextmanager
+def xla_optimisations_off():
+    """JAX's ``jax_disable_most_optimizations`` for the programs compiled inside: the in-process
+    counterpart of ``compile_bound_xla_flags``, for the test files that compile much and run
+    little (``COMPILE_BOUND = True`` in the module; tests/conftest.py). Measured on the physics
+    loss's gradient of a tiny network: compiled in 28 s instead of 44 s, run in 0.48 s instead of
+    0.07 s. The persistent cache keys on it, so such programs are not shared with the others."""
+    import jax
+
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", before)
+
+
 FORK_STEP = 3  # TINY's checkpoint_every
 
 
@@ -50,7 +68,8 @@ def shared_experiment(root) -> tuple[str, object, dict]:
         fcntl.flock(lock, fcntl.LOCK_EX)
         report_path = os.path.join(out, "report.json")
         if not os.path.isfile(report_path):
-            run_experiment(config, out)
+            with xla_optimisations_off():  # a few steps a model: the compiles are the cost
+                run_experiment(config, out)
         with open(report_path, encoding="utf-8") as f:
             report = json.load(f)
     return out, config, report
