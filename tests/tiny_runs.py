@@ -25,11 +25,13 @@ def tiny_config(data_cache: str):
 
 def compile_bound_xla_flags(extra: str = "") -> str:
     """XLA_FLAGS for the child processes that compile much and run little (notebook kernels,
-    the forced two-device process): LLVM at optimisation level 0 compiles a tiny model's
-    training step in 41 s instead of 72 s on 2 CPU cores. Not for the test processes: their
-    training loops (the overfit fixture's 1000 steps, the demo) run 3-6x slower at level 0
-    (measured: the demo 277 -> 851 s)."""
-    return " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0", extra]))
+    the forced two-device process), the flags ``jax_disable_most_optimizations`` sets
+    (``xla_optimisations_off``): LLVM at optimisation level 0 compiles a tiny model's training
+    step in 41 s instead of 72 s on 2 CPU cores. Not for the test processes: their training
+    loops (the overfit fixture's 1000 steps, the demo) run 3-6x slower at level 0 (measured: the
+    demo 277 -> 851 s)."""
+    off = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+    return " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), off, extra]))
 
 
 @contextlib.contextmanager
