@@ -11,6 +11,12 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NOTEBOOKS = sorted(f for f in os.listdir(os.path.join(REPO, "notebooks")) if f.endswith(".ipynb"))
 FIGURES = {"01_physics_walkthrough.ipynb": 5, "02_train_and_sample.ipynb": 4, "03_physics_vs_baseline.ipynb": 3,
            "04_gradient_sanity.ipynb": 1}
+# Notebook 04 runs with XLA's optimisations on: it runs its programs many times (a vmapped
+# finite-difference batch per step, BoxOSQP's iterations), where the others compile much and run
+# little (measured on 2 idle CPU cores, cold: 84 s at level 0 before its gradients shared one
+# program and its finite differences one batch a step, 44 s now with optimisations on; notebook
+# 02, under load: 106 s at level 0, 174 s with them on).
+RUNTIME_BOUND = {"04_gradient_sanity.ipynb"}
 
 
 def test_the_notebooks_are_the_documented_ones_and_stored_without_outputs():
@@ -29,7 +35,8 @@ def test_the_notebooks_are_the_documented_ones_and_stored_without_outputs():
 @pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch, request):
     monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_SMALL", "1")
-    monkeypatch.setenv("XLA_FLAGS", compile_bound_xla_flags())  # the kernel inherits it
+    if name not in RUNTIME_BOUND:
+        monkeypatch.setenv("XLA_FLAGS", compile_bound_xla_flags())  # the kernel inherits it
     if name.startswith("03"):  # it reads the experiment the tests share (tests/tiny_runs.py)
         monkeypatch.setenv("JAXSTRUCT_EXPERIMENT_DIR", request.getfixturevalue("tiny_experiment")[0])
     monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_OUT", str(tmp_path))
