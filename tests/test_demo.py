@@ -11,7 +11,7 @@ import pytest
 
 from jaxstruct.cli import main
 from jaxstruct.train.config import load_config
-from tiny_runs import REPO, metrics_rows
+from tiny_runs import REPO, metrics_rows, xla_optimisations_off
 
 CONFIGS = os.path.join(REPO, "configs")
 DEMO_EPOCHS = 5
@@ -59,7 +59,8 @@ def test_bench_train_reports_speed_and_the_recorded_baseline():
     from jaxstruct.bench.train import measure
 
     tick = time.perf_counter()
-    result = measure(batch_size=4, feature_size=8, steps=3, distinct=2)
+    with xla_optimisations_off():  # the report is checked, not the speed: two compiles, three steps
+        result = measure(batch_size=4, feature_size=8, steps=3, distinct=2)
     wall_s = time.perf_counter() - tick
     # the timed phases happen one after another inside the call: together they fit in its wall time
     assert 0 < result["compile_cold_s"] and 0 < result["step_s"]
