@@ -15,7 +15,7 @@ demo: $(STAMP)
 	$(BIN)/jaxstruct demo --out out
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 --dist loadfile
+	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder
 
 clean:
 	rm -rf $(VENV) out

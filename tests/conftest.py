@@ -43,7 +43,10 @@ def tiny_experiment(tmp_path_factory):
 
 
 # Longest first (the xdist workers take whole files, ``--dist loadfile``): the files whose
-# tests compile or train the most start at once, instead of one of them starting last.
+# tests compile or train the most start at once, instead of one of them starting last. The
+# Makefile passes ``--no-loadscope-reorder``: xdist otherwise queues the files by their number of
+# tests, which put the two-test files (the two-device step, the demo) last (measured: a clean
+# clone's ``make test`` ended with both, 1141 s).
 HEAVY_FIRST = ("test_physics_train_steps.py", "test_demo.py", "test_physics_training.py", "test_notebooks.py",
                "test_train.py", "test_model.py", "test_physics.py")
 

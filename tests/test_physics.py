@@ -23,6 +23,7 @@ from shapes import (block_on_ground, box_solid, floating_block, overhang, plank_
 
 CHAIR = "tests/data/partnet_chair_example.json"
 CONFIG = PhysicsConfig()
+COMPILE_BOUND = True  # XLA's optimisations off for this module's programs (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")
