@@ -54,7 +54,8 @@ HEAVY_FIRST = ("test_physics_train_steps.py", "test_demo.py", "test_physics_trai
 @pytest.fixture(autouse=True, scope="module")
 def _compile_bound_module(request):
     """XLA's optimisations off while a ``COMPILE_BOUND = True`` module runs (its fixtures too):
-    its tests compile many programs and run each a few times (``tiny_runs.xla_optimisations_off``)."""
+    its tests compile many programs and run each a few times (``tiny_runs.xla_optimisations_off``).
+    Its compiled programs are dropped from memory when it ends."""
     if not getattr(request.module, "COMPILE_BOUND", False):
         yield
         return
@@ -62,6 +63,11 @@ def _compile_bound_module(request):
 
     with xla_optimisations_off():
         yield
+    # The flag is read when a program compiles and is not in the jit cache's key: without this,
+    # the library's jitted functions would go on running the programs compiled here in the later
+    # modules of this worker (measured: the gallery's MOI, compiled during test_train.py, 1e-15
+    # off the same MOI compiled with the optimisations on).
+    jax.clear_caches()
 
 
 def pytest_collection_modifyitems(items):
