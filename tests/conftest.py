@@ -63,11 +63,6 @@ def _compile_bound_module(request):
 
     with xla_optimisations_off():
         yield
-    # The flag is read when a program compiles and is not in the jit cache's key: without this,
-    # the library's jitted functions would go on running the programs compiled here in the later
-    # modules of this worker (measured: the gallery's MOI, compiled during test_train.py, 1e-15
-    # off the same MOI compiled with the optimisations on).
-    jax.clear_caches()
 
 
 def pytest_collection_modifyitems(items):

@@ -40,7 +40,13 @@ def xla_optimisations_off():
     counterpart of ``compile_bound_xla_flags``, for the test files that compile much and run
     little (``COMPILE_BOUND = True`` in the module; tests/conftest.py). Measured on the physics
     loss's gradient of a tiny network: compiled in 28 s instead of 44 s, run in 0.48 s instead of
-    0.07 s. The persistent cache keys on it, so such programs are not shared with the others."""
+    0.07 s. The persistent cache keys on it, so such programs are not shared with the others.
+
+    The flag is read when a program compiles and is not in the jit cache's key, so the programs
+    compiled inside are dropped from memory on the way out: otherwise the library's jitted
+    functions would go on running them in the later tests of the process (measured: the
+    gallery's MOI, compiled during test_train.py, 1e-15 off the same MOI compiled with the
+    optimisations on)."""
     import jax
 
     before = jax.config.read("jax_disable_most_optimizations")
@@ -49,6 +55,7 @@ def xla_optimisations_off():
         yield
     finally:
         jax.config.update("jax_disable_most_optimizations", before)
+        jax.clear_caches()
 
 
 FORK_STEP = 3  # TINY's checkpoint_every
