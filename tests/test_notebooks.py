@@ -5,7 +5,7 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
-from tiny_runs import compile_bound_xla_flags
+from tiny_runs import compile_bound_env
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NOTEBOOKS = sorted(f for f in os.listdir(os.path.join(REPO, "notebooks")) if f.endswith(".ipynb"))
@@ -36,7 +36,8 @@ def test_the_notebooks_are_the_documented_ones_and_stored_without_outputs():
 def test_notebook_runs_top_to_bottom(name, tmp_path, monkeypatch, request):
     monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_SMALL", "1")
     if name not in RUNTIME_BOUND:
-        monkeypatch.setenv("XLA_FLAGS", compile_bound_xla_flags())  # the kernel inherits it
+        for variable, value in compile_bound_env().items():  # the kernel inherits them
+            monkeypatch.setenv(variable, value)
     if name.startswith("03"):  # it reads the experiment the tests share (tests/tiny_runs.py)
         monkeypatch.setenv("JAXSTRUCT_EXPERIMENT_DIR", request.getfixturevalue("tiny_experiment")[0])
     monkeypatch.setenv("JAXSTRUCT_NOTEBOOK_OUT", str(tmp_path))

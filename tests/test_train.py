@@ -453,7 +453,7 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
     from jaxstruct.eval.physics_experiment import FORK_FILE, REPORT_KEYS, finished_run, model_configs
     from jaxstruct.train.config import SampleConfig
 
-    out, config, saved = tiny_experiment
+    out, config, saved, _ = tiny_experiment
     all_rows = metrics_rows(os.path.join(out, "physics"), drop=())
     assert set(EXPECTED_COLUMNS) | {"moi", "hover_penalty", "hovering", "physics", "physics_left_out"} == set(all_rows[0])
     shares = [float(r["hovering"]) for r in all_rows if r["hovering"] != ""]
@@ -503,6 +503,18 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
     assert not finished_run(baseline_dir, dataclasses.replace(configs["baseline"], train=dataclasses.replace(
         config.train, lr=5e-4)))
     assert not finished_run(physics_dir, configs["baseline"]) and not finished_run(baseline_dir, configs["physics"])
+
+
+@pytest.mark.slow
+def test_before_its_start_step_the_physics_step_updates_as_the_baseline(tiny_experiment):
+    """The physics weight is zero before ``physics.start_step``: from the same state and batch the
+    experiment's physics step makes the baseline step's update, unclipped (what lets the experiment
+    fork the physics model from the baseline's checkpoint there; ``tiny_runs.step_before_the_fork``)."""
+    _, config, _, steps = tiny_experiment
+    assert steps["step"] == 1 < config.physics.start_step
+    assert steps["physics"] > 100 and steps["physics_left_out"] == 0  # computed, just not weighted
+    assert steps["grad_norm"] > 10 * config.physics.clip_grad_norm  # the clip, set, would bite
+    assert steps["largest_difference"] < 1e-7
 
 
 def test_experiment_cli_reports_a_bad_override_in_one_line(capsys):

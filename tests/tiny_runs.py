@@ -23,21 +23,23 @@ def tiny_config(data_cache: str):
     return load_config(SMOKE, TINY + [f"data.dir={data_cache}"])
 
 
-def compile_bound_xla_flags(extra: str = "") -> str:
-    """XLA_FLAGS for the child processes that compile much and run little (notebook kernels,
-    the forced two-device process), the flags ``jax_disable_most_optimizations`` sets
-    (``xla_optimisations_off``): LLVM at optimisation level 0 compiles a tiny model's training
-    step in 41 s instead of 72 s on 2 CPU cores. Not for the test processes: their training
-    loops (the overfit fixture's 1000 steps, the demo) run 3-6x slower at level 0 (measured: the
-    demo 277 -> 851 s)."""
-    off = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-    return " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), off, extra]))
+def compile_bound_env(xla_flags: str = "") -> dict[str, str]:
+    """The environment variables to set for a child process that compiles much and runs little
+    (notebook kernels, the forced two-device process): ``jax_disable_most_optimizations`` on, as
+    ``xla_optimisations_off`` does in process (LLVM at optimisation level 0: a tiny model's
+    training step compiles in 41 s instead of 72 s on 2 CPU cores), and ``xla_flags`` added to
+    ``XLA_FLAGS``. JAX's own option rather than the XLA flags it sets, so that the persistent
+    cache's key is the in-process tests' (XLA_FLAGS are in it). Not for the test processes
+    themselves: their training loops (the overfit fixture's 1000 steps, the demo) run 3-6x slower
+    at level 0 (measured: the demo 277 -> 851 s)."""
+    flags = " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), xla_flags]))
+    return {"JAX_DISABLE_MOST_OPTIMIZATIONS": "true", "XLA_FLAGS": flags}
 
 
 @contextlib.contextmanager
 def xla_optimisations_off():
     """JAX's ``jax_disable_most_optimizations`` for the programs compiled inside: the in-process
-    counterpart of ``compile_bound_xla_flags``, for the test files that compile much and run
+    counterpart of ``compile_bound_env``, for the test files that compile much and run
     little (``COMPILE_BOUND = True`` in the module; tests/conftest.py). Measured on the physics
     loss's gradient of a tiny network: compiled in 28 s instead of 44 s, run in 0.48 s instead of
     0.07 s. The persistent cache keys on it, so such programs are not shared with the others.
@@ -59,29 +61,75 @@ def xla_optimisations_off():
 
 
 FORK_STEP = 3  # TINY's checkpoint_every
+FORK_CLIP = 1.0
 
 
-def shared_experiment(root) -> tuple[str, object, dict]:
-    """``(out_dir, config, report)`` of the tiny physics experiment (one epoch a model) under
-    ``root``, run once for every test process that asks (a file lock: xdist workers share it)."""
+def shared_experiment(root) -> tuple[str, object, dict, dict]:
+    """``(out_dir, config, report, steps)`` of the tiny physics experiment (one epoch a model)
+    under ``root``, run once for every test process that asks (a file lock: xdist workers share
+    it); ``steps``: ``step_before_the_fork`` of its two train steps."""
     import json
 
     from jaxstruct.eval.physics_experiment import run_experiment
 
     out = os.path.join(root, "tiny_experiment")
+    steps_path = os.path.join(root, "tiny_experiment_steps.json")
     config = tiny_config(os.path.join(root, "tiny_experiment_data"))
-    # the physics model forks from the baseline's step-3 checkpoint (``physics.start_step``)
+    # the physics model forks from the baseline's step-3 checkpoint (``physics.start_step``); its
+    # gradient clip, below the untrained network's gradient norm, is on from there only
     config = dataclasses.replace(config, train=dataclasses.replace(config.train, epochs=1),
-                                 physics=dataclasses.replace(config.physics, start_step=FORK_STEP))
+                                 physics=dataclasses.replace(config.physics, start_step=FORK_STEP,
+                                                             clip_grad_norm=FORK_CLIP))
     with open(os.path.join(root, "tiny_experiment.lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         report_path = os.path.join(out, "report.json")
         if not os.path.isfile(report_path):
             with xla_optimisations_off():  # a few steps a model: the compiles are the cost
                 run_experiment(config, out)
+                steps = step_before_the_fork(config, os.path.join(root, "tiny_experiment_steps"))
+            with open(steps_path, "w", encoding="utf-8") as f:
+                json.dump(steps, f)
         with open(report_path, encoding="utf-8") as f:
             report = json.load(f)
-    return out, config, report
+        with open(steps_path, encoding="utf-8") as f:
+            steps = json.load(f)
+    return out, config, report, steps
+
+
+def step_before_the_fork(config, run_dir: str) -> dict:
+    """The physics model's train step and the baseline's, each from the same state (after one
+    baseline step) on the first training batch, as the training loop sets them up for ``config``'s two models
+    (``loop.step_functions`` keeps the experiment's compiled steps, so nothing compiles again
+    while they are in memory). Before ``physics.start_step`` the physics weight is zero and the
+    update must be the baseline's, which is what lets the experiment fork the physics model from
+    the baseline's checkpoint there, its gradient clip included. ``{"step", "physics",
+    "physics_left_out", "grad_norm", "largest_difference"}``: the physics step's metrics, the
+    baseline step's gradient norm and the largest difference between the two updated parameter
+    vectors."""
+    import jax
+    import numpy as np
+
+    from jaxstruct.eval.physics_experiment import model_configs
+    from jaxstruct.train import input_pipeline as pipeline
+    from jaxstruct.train import loop, sharding
+
+    configs = model_configs(config)
+    physics, baseline = (loop._setup(configs[name], run_dir) for name in ("physics", "baseline"))
+    batch_size = config.train.batch_size
+    first = pipeline.fixed_batches(physics.train.buckets, batch_size)[0]
+    batch = sharding.shard_batch(pipeline.assemble_batch(physics.train, first, batch_size), physics.mesh)
+    # one baseline step first: with Adam's moments still empty a gradient scaled by the clip
+    # would make nearly the same first update
+    state, _ = baseline.train_step(sharding.replicate(physics.initial_state, physics.mesh), batch)
+    held, metrics = physics.train_step(state, batch)
+    plain, plain_metrics = baseline.train_step(state, batch)
+
+    def flat(params):
+        return np.concatenate([np.ravel(x) for x in jax.tree.leaves(params)])
+
+    return {"step": int(state.step), "physics": float(metrics["physics"]),
+            "physics_left_out": float(metrics["physics_left_out"]), "grad_norm": float(plain_metrics["grad_norm"]),
+            "largest_difference": float(np.max(np.abs(flat(held.params) - flat(plain.params))))}
 
 
 def metrics_rows(run_dir: str, drop=("wall_s",)) -> list[dict]:
