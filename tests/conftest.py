@@ -46,9 +46,11 @@ def tiny_experiment(tmp_path_factory):
 # tests compile or train the most start at once, instead of one of them starting last. The
 # Makefile passes ``--no-loadscope-reorder``: xdist otherwise queues the files by their number of
 # tests, which put the two-test files (the two-device step, the demo) last (measured: a clean
-# clone's ``make test`` ended with both, 1141 s).
-HEAVY_FIRST = ("test_physics_train_steps.py", "test_demo.py", "test_physics_training.py", "test_notebooks.py",
-               "test_train.py", "test_model.py", "test_physics.py")
+# clone's ``make test`` ended with both, 1141 s). test_train.py comes before the notebooks: it
+# runs the tiny experiment (its reference run loads the experiment's compiled steps), which
+# notebook 03 then only reads.
+HEAVY_FIRST = ("test_physics_train_steps.py", "test_demo.py", "test_train.py", "test_physics_training.py",
+               "test_notebooks.py", "test_model.py", "test_physics.py")
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -400,8 +400,10 @@ def tiny_config(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def reference_run(tiny_config, tmp_path_factory):
-    """One uninterrupted tiny run; its compiled steps are reused by every later run here."""
+def reference_run(tiny_config, tmp_path_factory, tiny_experiment):
+    """One uninterrupted tiny run; its compiled steps are reused by every later run here. After
+    the tiny experiment, whose baseline has the same steps: they load from the persistent cache
+    (measured: 73 -> 26 s for this run)."""
     from jaxstruct.train.loop import train
 
     run_dir = str(tmp_path_factory.mktemp("runs") / "reference")
