@@ -25,8 +25,18 @@ def test_demo_trains_the_smoke_config_then_samples_and_scores(tmp_path, capsys):
     and rendered."""
     from jaxstruct.io import load_shape
 
+    import jax
+
     out = tmp_path / "out"
-    assert main(["demo", "--out", str(out), "--samples", "4", "--no-progress", f"train.epochs={DEMO_EPOCHS}"]) == 0
+    # float64 off, as in the process `make demo` starts (the tests run with it on: conftest); the
+    # command turns it on for the physics, as it would there. The one training run of the suite
+    # in a user's precision: notebook 02's kernel trains with it on, sharing the tests' programs.
+    jax.config.update("jax_enable_x64", False)
+    try:
+        assert main(["demo", "--out", str(out), "--samples", "4", "--no-progress", f"train.epochs={DEMO_EPOCHS}"]) == 0
+        assert jax.config.read("jax_enable_x64")  # the physics turned it on
+    finally:
+        jax.config.update("jax_enable_x64", True)
     printed = capsys.readouterr().out
     assert "checkpoint" in printed and "mean MOI" in printed
     rows = metrics_rows(str(out / "run"))

@@ -27,13 +27,15 @@ def compile_bound_env(xla_flags: str = "") -> dict[str, str]:
     """The environment variables to set for a child process that compiles much and runs little
     (notebook kernels, the forced two-device process): ``jax_disable_most_optimizations`` on, as
     ``xla_optimisations_off`` does in process (LLVM at optimisation level 0: a tiny model's
-    training step compiles in 41 s instead of 72 s on 2 CPU cores), and ``xla_flags`` added to
-    ``XLA_FLAGS``. JAX's own option rather than the XLA flags it sets, so that the persistent
-    cache's key is the in-process tests' (XLA_FLAGS are in it). Not for the test processes
+    training step compiles in 41 s instead of 72 s on 2 CPU cores), float64 on from the start
+    as in the test processes (conftest), and ``xla_flags`` added to ``XLA_FLAGS``. Set as JAX's
+    own options rather than the XLA flags they stand for, so that the persistent cache's key is
+    the in-process tests' (XLA_FLAGS are in it, and float64 changes the programs): notebook 02
+    loads the training steps the tiny experiment compiled. Not for the test processes
     themselves: their training loops (the overfit fixture's 1000 steps, the demo) run 3-6x slower
     at level 0 (measured: the demo 277 -> 851 s)."""
     flags = " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), xla_flags]))
-    return {"JAX_DISABLE_MOST_OPTIMIZATIONS": "true", "XLA_FLAGS": flags}
+    return {"JAX_DISABLE_MOST_OPTIMIZATIONS": "true", "JAX_ENABLE_X64": "true", "XLA_FLAGS": flags}
 
 
 @contextlib.contextmanager
