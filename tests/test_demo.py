@@ -23,9 +23,9 @@ def test_demo_trains_the_smoke_config_then_samples_and_scores(tmp_path, capsys):
     its 30 epochs: the test is of the pipeline, and the 450 steps were a third of the suite's
     longest worker), the samples are valid hierarchies, and each is scored by the physics core
     and rendered."""
-    from jaxstruct.io import load_shape
-
     import jax
+
+    from jaxstruct.io import load_shape
 
     out = tmp_path / "out"
     # float64 off, as in the process `make demo` starts (the tests run with it on: conftest); the

@@ -100,9 +100,9 @@ def shared_experiment(root) -> tuple[str, object, dict, dict]:
 
 def step_before_the_fork(config, run_dir: str) -> dict:
     """The physics model's train step and the baseline's, each from the same state (after one
-    baseline step) on the first training batch, as the training loop sets them up for ``config``'s two models
-    (``loop.step_functions`` keeps the experiment's compiled steps, so nothing compiles again
-    while they are in memory). Before ``physics.start_step`` the physics weight is zero and the
+    baseline step) on the first training batch, as the training loop sets them up for
+    ``config``'s two models (``loop.step_functions`` keeps the experiment's compiled steps, so
+    nothing compiles again while they are in memory). Before ``physics.start_step`` the physics weight is zero and the
     update must be the baseline's, which is what lets the experiment fork the physics model from
     the baseline's checkpoint there, its gradient clip included. ``{"step", "physics",
     "physics_left_out", "grad_norm", "largest_difference"}``: the physics step's metrics, the
