@@ -383,16 +383,20 @@ def test_hessian_adjoint_matches_optimistix_implicit_adjoint(chair_boxes):
     np.testing.assert_allclose(g_ours, g_optx, rtol=1e-6, atol=1e-9 * float(jnp.abs(g_ours).max()))
 
 
-def test_batched_solve_gives_every_shape_its_own_solution_and_gradient(chair_boxes):
+def _batch_test_shapes(chair_boxes):
+    shapes = [chair_boxes, short_leg(chair_boxes), short_leg(chair_boxes, 0.08), slab_on_legs(), overhang(0.7)]
+    return stack_padded(shapes, [compute_interfaces(b, CONFIG.contact) for b in shapes], bucket_for(8, 64))
+
+
+@pytest.mark.parametrize("start", ["smoothing", "interior_point"])
+def test_batched_solve_gives_every_shape_its_own_solution_and_gradient(chair_boxes, start):
     """solve_dual_batch's passes (here 2 Newton steps for all, then 3 more for one straggler at
-    a time) reach the same MOI and gradient as solving each shape alone."""
+    a time), from either start, reach the same MOI and gradient as solving each shape alone."""
     from jaxstruct.physics.moi import batch_physics
     from jaxstruct.physics.solver import BatchSchedule
 
-    shapes = [chair_boxes, short_leg(chair_boxes), short_leg(chair_boxes, 0.08), slab_on_legs(), overhang(0.7)]
-    boxes, structure = stack_padded(shapes, [compute_interfaces(b, CONFIG.contact) for b in shapes],
-                                    bucket_for(8, 64))
-    schedule = BatchSchedule(first_steps=2, straggler_rows=1, more_steps=3)
+    boxes, structure = _batch_test_shapes(chair_boxes)
+    schedule = BatchSchedule(first_steps=2, straggler_rows=1, more_steps=3, start=start)
 
     def moi_sum(fn):
         return lambda x: jnp.sum(fn(x).moi)
@@ -408,6 +412,33 @@ def test_batched_solve_gives_every_shape_its_own_solution_and_gradient(chair_box
     g_out = jax.grad(moi_sum(batched))(boxes)
     # both stop within the solver's tolerance, by different paths: gradients agree to 1e-6 of their scale
     np.testing.assert_allclose(g_out, g_ref, rtol=1e-6, atol=1e-6 * float(jnp.abs(g_ref).max()))
+
+
+def test_the_interior_point_start_leaves_newton_a_few_steps(chair_boxes):
+    """From lambda = 0 the smoothing path takes 6-55 Newton steps on these shapes; from the
+    interior point's active set, exact Newton ends in one step, at the same root (the relaxed
+    optimum to 1e-12)."""
+    from jaxstruct.physics.solver import interior_point_start, newton_root_find
+
+    boxes, structure = _batch_test_shapes(chair_boxes)
+    problems = jax.vmap(lambda b, s: dual_problem(force_system(b, s, CONFIG.contact), CONFIG.relax)[0])(boxes, structure)
+    cold = jax.vmap(lambda p: solve_dual(p, CONFIG.relax))(problems)
+    start = jax.vmap(interior_point_start)(problems)
+    warm = jax.vmap(lambda p, lam: newton_root_find(p, CONFIG.relax, lam, 0.0, CONFIG.relax.max_steps))(
+        problems, start.multipliers)
+    assert np.all(np.asarray(cold.status) == 0) and np.all(np.asarray(warm.status) == 0)
+    assert int(np.asarray(cold.num_steps).max()) >= 30
+    assert int(np.asarray(warm.num_steps).max()) <= 1  # measured: one step each
+    assert int(np.asarray(start.iterations).max()) < 40  # the interior point converged, not ran out
+    value = jax.vmap(dual_objective)
+    np.testing.assert_allclose(value(warm.multipliers, problems), value(cold.multipliers, problems), rtol=1e-12)
+
+
+def test_an_unknown_solver_start_is_refused():
+    from jaxstruct.physics.solver import BatchSchedule
+
+    with pytest.raises(ValueError, match="unknown solver start 'simplex'"):
+        BatchSchedule(start="simplex").newton_first_steps()
 
 
 # --- status -------------------------------------------------------------------------------------

@@ -257,8 +257,10 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
                                                "physics.through_encoder=true", "physics.decoding=posterior",
                                                "physics.gap_power=1", "physics.clip_grad_norm=100",
                                                "physics.w_hover_gap=2", "physics.hover_gap_tol=0.5",
-                                               "physics.moi_loss=tension", "physics.clip_shape_grad_norm=10"]), trees)
+                                               "physics.moi_loss=tension", "physics.clip_shape_grad_norm=10",
+                                               "physics.solver_start=smoothing"]), trees)
     assert (settings.moi_loss, gaps.moi_loss) == ("moi", "tension")
+    assert (settings.solver_start, gaps.solver_start) == ("interior_point", "smoothing")
     assert (settings.clip_shape_grad_norm, gaps.clip_shape_grad_norm) == (0.0, 10.0)
     assert (gaps.reach, gaps.w_gap, gaps.through_encoder, gaps.decoding) == (0.08, 5.0, True, "posterior")
     assert (gaps.gap_power, gaps.clip_grad_norm, gaps.w_hover_gap) == (1.0, 100.0, 2.0)
@@ -278,6 +280,8 @@ def test_physics_settings_resolve_from_the_config_and_data(trees):
         load_config(None, ["physics.hover_gap_tol=0"])
     with pytest.raises(ConfigError, match="physics.exact"):
         load_config(None, ["physics.exact=3"])
+    with pytest.raises(ConfigError, match="physics.solver_start"):
+        load_config(None, ["physics.solver_start=simplex"])
     with pytest.raises(ConfigError, match="physics.decoding"):
         load_config(None, ["physics.decoding=free"])
     with pytest.raises(ConfigError, match="physics.fraction"):

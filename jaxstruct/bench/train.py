@@ -34,6 +34,9 @@ def add_arguments(parser) -> None:
                         help="--physics: which leaf boxes the physics scores (default teacher_forced, as physics.decoding)")
     parser.add_argument("--decode-caps", default="data", choices=("data", "model"),
                         help="--physics: the free decodings' caps, as physics.decode_caps (default data)")
+    parser.add_argument("--solver-start", default="interior_point", choices=("interior_point", "smoothing"),
+                        help="--physics: where the batched MOI solve starts Newton, as physics.solver_start "
+                             "(default interior_point)")
     parser.add_argument("--pretrain-steps", type=int, default=150,
                         help="--physics: baseline steps before timing, so the boxes look like chairs (default 150)")
     parser.add_argument("--steps", type=int, default=10, help="timed steps after compilation (default 10)")
@@ -169,7 +172,7 @@ def _mean_time(fn, repeats: int) -> float:
 
 def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 10, distinct: int = 8,
                     seed: int = 0, decoding: str = "teacher_forced", pretrain_steps: int = 150,
-                    decode_caps: str = "data") -> dict:
+                    decode_caps: str = "data", solver_start: str = "interior_point") -> dict:
     """Step time with MOI + HP in the loss over the step without, same batch, same process.
 
     The baseline trains ``pretrain_steps`` steps first so that the physics sees chair-like
@@ -197,7 +200,7 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     max_parts = pl.part_bucket(max(len(leaf_boxes(t)) for t in chairs))
     caps = pl.data_decode_caps(spec) if decode_caps == "data" else None
     settings = pl.PhysicsLossSettings(decoding=decoding, max_parts=max_parts, max_vertices=12 * max_parts,
-                                      decode_caps=caps)
+                                      decode_caps=caps, solver_start=solver_start)
     physics = pl.PhysicsLoss(settings, config)
     optimizer = make_optimizer()
     state = init_train_state(jax.random.key(0), config, optimizer)
@@ -218,7 +221,7 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     callback_step_s = _mean_time(lambda: with_callback(state, batch), steps)
     prepass_step_s = _mean_time(lambda: with_prepass(state, batch), steps)
     given_step_s = _mean_time(lambda: with_callback(state, batch, inputs), steps)
-    solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp.structure, settings.physics))
+    solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp.structure, settings.physics, solver_start))
     solve_s = _mean_time(lambda: solve(leaves, inputs), steps)
     value_and_grad = jax.jit(jax.value_and_grad(
         lambda boxes, lv, inp: pl.physics_term(lv._replace(boxes=boxes), settings, inp)[0]))
@@ -230,7 +233,7 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     return {
         "benchmark": "train_step_physics", "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
         "cpu_count": os.cpu_count(), "batch_size": batch_size, "feature_size": feature_size, "timed_steps": steps,
-        "decoding": decoding, "decode_caps": list(caps) if caps else "model", "pretrain_steps": pretrain_steps, "max_parts": max_parts,
+        "decoding": decoding, "solver_start": solver_start, "decode_caps": list(caps) if caps else "model", "pretrain_steps": pretrain_steps, "max_parts": max_parts,
         "max_vertices": settings.max_vertices, "physics_precision": "float64", "model_precision": "float32",
         "scored_shapes": int(include.sum()), "rows": int(len(include)),
         "mean_parts": float(np.asarray(host.mask)[include].sum(axis=1).mean()) if include.any() else 0.0,
@@ -259,7 +262,7 @@ def _print_physics(r: dict) -> None:
           f"{r['physics_precision']}, model {r['model_precision']}")
     print(f"  physics saw  {r['scored_shapes']}/{r['rows']} shapes scored, {r['mean_parts']:.1f} parts / "
           f"{r['mean_vertices']:.0f} vertices, {r['mean_newton_steps']:.1f} Newton steps on average "
-          f"(bucket {r['max_parts']} parts / {r['max_vertices']} vertices; after {r['pretrain_steps']} "
+          f"from the {r['solver_start'].replace('_', '-')} start (bucket {r['max_parts']} parts / {r['max_vertices']} vertices; after {r['pretrain_steps']} "
           f"baseline steps, recon {r['recon_at_timing']:.2f}); MOI {r['moi']:.4g}, HP {r['hover_penalty']:.4g}")
     print(f"  step         {r['step_s'] * 1e3:.0f} ms without physics, {r['physics_step_s'] * 1e3:.0f} ms with "
           f"(host callback), {r['prepass_step_s'] * 1e3:.0f} ms with (host pre-pass)")
@@ -283,7 +286,7 @@ def run(args) -> int:
         if args.pretrain_steps < 0:
             raise UsageError(f"--pretrain-steps must be non-negative (got {args.pretrain_steps})")
         result = measure_physics(args.batch_size, args.feature_size, args.steps, args.distinct, args.seed,
-                                 args.decoding, args.pretrain_steps, args.decode_caps)
+                                 args.decoding, args.pretrain_steps, args.decode_caps, args.solver_start)
         print(json.dumps(result) if args.json else "", end="\n" if args.json else "")
         if not args.json:
             _print_physics(result)

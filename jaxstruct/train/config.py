@@ -98,6 +98,9 @@ class PhysicsTrainConfig:
     decode_caps: str = "data"
     max_parts: int = 0                 # leaves a shape's physics holds (0: the training data's largest, bucketed)
     max_vertices: int = 0              # interface vertices a shape's physics holds (0: 12 per part)
+    # where the batched MOI solve starts Newton: interior_point (Mehrotra's method, then its
+    # active set) or smoothing (lambda = 0 on the smoothing path); README, "The batched solve"
+    solver_start: str = "interior_point"
     fraction: float = 1.0              # share of each batch scored (the seed paper: 0.125)
     start_step: int = 0                # weight 0 before this optimizer step (the MOI is still logged) ...
     warmup_steps: int = 0              # ... then rising linearly to 1 over this many steps
@@ -410,6 +413,7 @@ def training_differences(a: RunConfig, b: RunConfig) -> list[str]:
 def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
     from jaxstruct.model.config import INIT_SCHEMES
+    from jaxstruct.physics.solver.root_find import START_MODES
     from jaxstruct.train.physics_loss import DECODE_CAPS, DECODINGS, HOST_MODES, MAX_PARTS, MOI_LOSSES
     from jaxstruct.train.step import LR_SCHEDULES
 
@@ -446,6 +450,7 @@ def validate_config(config: RunConfig, source: str) -> None:
         (0 <= train.seed < 2 ** 63, "train.seed", "must be a non-negative 63-bit integer"),
         (physics.w_moi >= 0 and physics.w_hp >= 0, "physics.w_moi/w_hp", "must be non-negative"),
         (physics.w_gap >= 0, "physics.w_gap", "must be non-negative"),
+        (physics.solver_start in START_MODES, "physics.solver_start", f"must be one of {', '.join(START_MODES)}"),
         (physics.clip_grad_norm >= 0, "physics.clip_grad_norm", "must be non-negative (0: off)"),
         (physics.clip_shape_grad_norm >= 0, "physics.clip_shape_grad_norm", "must be non-negative (0: off)"),
         (physics.w_hover_gap >= 0, "physics.w_hover_gap", "must be non-negative"),

@@ -328,7 +328,8 @@ def physics_settings(config: RunConfig, train_trees: list):
                                   gap_power=p.gap_power, through_encoder=p.through_encoder,
                                   clip_grad_norm=p.clip_grad_norm, clip_shape_grad_norm=p.clip_shape_grad_norm,
                                   w_hover_gap=p.w_hover_gap,
-                                  hover_gap_tol=p.hover_gap_tol, decode_caps=decode_caps)
+                                  hover_gap_tol=p.hover_gap_tol, decode_caps=decode_caps,
+                                  solver_start=p.solver_start)
 
 
 @functools.lru_cache(maxsize=4)

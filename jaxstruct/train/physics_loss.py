@@ -98,8 +98,9 @@ from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch
 from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics, gap_penalty, hover_gap_penalty
-from jaxstruct.physics.solver.problem import scales
 from jaxstruct.physics.pipeline import bucket_for
+from jaxstruct.physics.solver import BatchSchedule
+from jaxstruct.physics.solver.problem import scales
 from jaxstruct.physics.system import UNIT_BOX, BridgeSlots, ContactStructure, empty_structure, pad_bridges, pad_structure
 
 DECODINGS = ("teacher_forced", "posterior", "prior", "both")
@@ -134,6 +135,7 @@ class PhysicsLossSettings:
     clip_shape_grad_norm: float = 0.0  # > 0: each shape's gradient of the solved terms on its boxes is clipped to this
     w_hover_gap: float = 0.0         # each hovering cluster's closest gap is closed with this weight (module docstring)
     hover_gap_tol: float = 1.0       # ... the clusters found with the verdict's tolerances times this
+    solver_start: str = "interior_point"  # where the batched solve starts Newton (``solver.BatchSchedule``)
     # free decodings (posterior / prior / both) run with these caps (node budget, level width,
     # depth; each at most the model's), and a decoding a cap tighter than the model's changed
     # is left out; None: the model's caps, every decoding scored (module docstring)
@@ -354,9 +356,10 @@ def _clip_rows_bwd(max_norm, cotangent):
 clip_row_gradients.defvjp(_clip_rows_fwd, _clip_rows_bwd)
 
 
-def physics_results(leaves: LeafBoxes, structure: ContactStructure, config: PhysicsConfig) -> PhysicsResult:
+def physics_results(leaves: LeafBoxes, structure: ContactStructure, config: PhysicsConfig,
+                    solver_start: str = "interior_point") -> PhysicsResult:
     """MOI, Hover Penalty and forces of R shapes in float64 (a leading R axis)."""
-    return batch_physics(leaves.boxes.astype(jnp.float64), structure, config)
+    return batch_physics(leaves.boxes.astype(jnp.float64), structure, config, BatchSchedule(start=solver_start))
 
 
 def moi_loss_values(moi: jax.Array, boxes: jax.Array, part_mask: jax.Array, kind: str) -> jax.Array:
@@ -395,7 +398,7 @@ def physics_term(leaves: LeafBoxes, settings: PhysicsLossSettings,
     if settings.clip_shape_grad_norm > 0:  # the term is a mean: each shape's row carries 1 / n of it
         per_row = settings.clip_shape_grad_norm / jnp.maximum(jnp.sum(include), 1).astype(leaves.boxes.dtype)
         solved = leaves._replace(boxes=clip_row_gradients(leaves.boxes, jnp.broadcast_to(per_row, include.shape)))
-    result = physics_results(solved, structure, physics)
+    result = physics_results(solved, structure, physics, settings.solver_start)
     moi, hover = _mean(result.moi, include), _mean(result.hover_penalty, include)
     weighed = moi_loss_values(result.moi, leaves.boxes.astype(jnp.float64), structure.part_mask, settings.moi_loss)
     term = settings.w_moi * _mean(weighed, include) + settings.w_hp * hover

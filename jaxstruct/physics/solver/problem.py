@@ -161,18 +161,24 @@ def _cross_matrix(r):
 def dual_hessian(lam: jnp.ndarray, problem: DualProblem, mu=0.0, strict: bool = False) -> jnp.ndarray:
     """Generalised Hessian of phi, (6P, 6P): I / rho + sum over active generators a a^T / q
     (for mu > 0 every generator, weighted by the smoothed relu's slope). A generator exactly at
-    its kink counts as active unless ``strict`` (autodiff's convention, used by the adjoint).
-
-    Assembled from 6x6 blocks per vertex with scatter-adds (jraph style), never from a dense A.
-    """
-    n_parts = problem.gravity.shape[0]
+    its kink counts as active unless ``strict`` (autodiff's convention, used by the adjoint)."""
     slack = problem.curvature * generator_slack(lam, problem)
     _, slope = smoothed_relu(slack, jnp.asarray(mu))
     if strict:
         slope = slope * (slack > 0)
-    active = problem.curvature * slope
-    m = jnp.einsum("vj,vjk,vjl->vkl", active, problem.generators, problem.generators)  # (V, 3, 3)
-    eye = jnp.broadcast_to(jnp.eye(3, dtype=lam.dtype), m.shape)
+    return weighted_hessian(problem, problem.curvature * slope)
+
+
+def weighted_hessian(problem: DualProblem, weights: jnp.ndarray) -> jnp.ndarray:
+    """I / rho + sum_j weights_j a_j a_j^T, (6P, 6P), for generator weights (V, 5): the dual
+    Hessian (weights: curvature times the relu's slope) and the interior-point start's normal
+    equations (weights: 1 / (q + z / x)) alike.
+
+    Assembled from 6x6 blocks per vertex with scatter-adds (jraph style), never from a dense A.
+    """
+    n_parts = problem.gravity.shape[0]
+    m = jnp.einsum("vj,vjk,vjl->vkl", weights, problem.generators, problem.generators)  # (V, 3, 3)
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=weights.dtype), m.shape)
     jac_b = jnp.concatenate([eye, _cross_matrix(problem.arm_b)], axis=1)  # (V, 6, 3)
     jac_a = -jnp.concatenate([eye, _cross_matrix(problem.arm_a)], axis=1)
     sides = ((problem.part_a, jac_a), (problem.part_b, jac_b))
@@ -180,16 +186,26 @@ def dual_hessian(lam: jnp.ndarray, problem: DualProblem, mu=0.0, strict: bool = 
     pair_block = jnp.concatenate([jnp.einsum("vik,vkl,vjl->vij", jr, m, jc) for _, jr in sides for _, jc in sides])
     blocks = jax.ops.segment_sum(pair_block, pair_index, (n_parts + 1) ** 2).reshape(n_parts + 1, n_parts + 1, 6, 6)
     hess = blocks[:n_parts, :n_parts].transpose(0, 2, 1, 3).reshape(6 * n_parts, 6 * n_parts)
-    return hess + jnp.eye(6 * n_parts, dtype=lam.dtype) / problem.penalty
+    return hess + jnp.eye(6 * n_parts, dtype=weights.dtype) / problem.penalty
 
 
-def solve_hessian(hess: jnp.ndarray, rhs: jnp.ndarray) -> jnp.ndarray:
-    """H^{-1} rhs for H (6P, 6P) and rhs (P, 6), by a Jacobi-scaled Cholesky solve.
+def factor_hessian(hess: jnp.ndarray):
+    """A Jacobi-scaled Cholesky factorisation of H (6P, 6P), for ``solve_factored``.
 
     The scaling matters: diagonal entries range from 1 / rho to 1 / eps."""
     scale = jax.lax.rsqrt(jnp.diagonal(hess))
-    factor = jax.scipy.linalg.cho_factor(hess * scale[:, None] * scale[None, :], lower=True)
+    return jax.scipy.linalg.cho_factor(hess * scale[:, None] * scale[None, :], lower=True), scale
+
+
+def solve_factored(factored, rhs: jnp.ndarray) -> jnp.ndarray:
+    """H^{-1} rhs for rhs (P, 6), given ``factor_hessian(H)``."""
+    factor, scale = factored
     return (jax.scipy.linalg.cho_solve(factor, rhs.reshape(-1) * scale) * scale).reshape(rhs.shape)
+
+
+def solve_hessian(hess: jnp.ndarray, rhs: jnp.ndarray) -> jnp.ndarray:
+    """H^{-1} rhs for H (6P, 6P) and rhs (P, 6), by a Jacobi-scaled Cholesky solve."""
+    return solve_factored(factor_hessian(hess), rhs)
 
 
 def scales(weights: jnp.ndarray, centroids: jnp.ndarray, active: jnp.ndarray):

@@ -1,7 +1,8 @@
 """Root finding on the dual: ``solve_dual`` for one problem, ``solve_dual_batch`` for R at once.
 
-Both run ``newton.SemismoothNewton`` through ``optimistix.root_find`` from lambda = 0 and
-differentiate the root by the implicit function theorem (``adjoint``).
+Both run ``newton.SemismoothNewton`` through ``optimistix.root_find`` (from lambda = 0, or, in
+the batch, from an interior-point start: ``interior_point``) and differentiate the root by the
+implicit function theorem (``adjoint``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import lineax as lx
 import optimistix as optx
 
 from jaxstruct.physics.solver.adjoint import implicit_pullback
+from jaxstruct.physics.solver.interior_point import interior_point_start
 from jaxstruct.physics.solver.newton import SemismoothNewton
 from jaxstruct.physics.solver.problem import DualProblem, Relaxation, dual_gradient
 
@@ -80,19 +82,36 @@ def _hessian_adjoint_bwd(relax, residuals, cotangent):
 _solve_dual_hessian_adjoint.defvjp(_hessian_adjoint_fwd, _hessian_adjoint_bwd)
 
 
+START_MODES = ("interior_point", "smoothing")
+
+
 class BatchSchedule(NamedTuple):
     """How ``solve_dual_batch`` spends Newton steps on a batch of R shapes.
 
-    ``vmap`` runs a while loop in lock step, so one slow shape makes the whole batch pay its
-    steps. Every shape first gets ``first_steps``; then, while some shape has neither converged
+    ``start``: where Newton starts. ``"interior_point"`` (the default): at
+    ``interior_point.interior_point_start``'s multipliers, exact Newton (mu = 0) from there;
+    ``"smoothing"``: at lambda = 0 on the smoothing path (``newton.SemismoothNewton``), as
+    ``solve_dual`` does. ``vmap`` runs a while loop in lock step, so one slow shape makes the
+    whole batch pay its steps. Every shape first gets ``first_steps`` Newton steps (None: 6 from
+    the interior point, 16 on the smoothing path); then, while some shape has neither converged
     nor used ``relax.max_steps``, the first ``straggler_rows`` such shapes (in batch order)
     continue for ``more_steps``, each from where it stopped and at its smoothing level. A shape
-    ends after at most ``max_steps + more_steps - 1`` steps.
+    ends after at most ``max_steps + more_steps - 1`` Newton steps.
     """
 
-    first_steps: int = 16
+    first_steps: int | None = None
     straggler_rows: int = 2
     more_steps: int = 16
+    start: str = "interior_point"
+    start_steps: int = 60  # interior-point iterations at most
+    start_tol: float = 1e-14  # the interior point's residuals and mean complementarity
+
+    def newton_first_steps(self) -> int:
+        if self.start not in START_MODES:
+            raise ValueError(f"unknown solver start {self.start!r} (expected one of {', '.join(START_MODES)})")
+        if self.first_steps is not None:
+            return self.first_steps
+        return 6 if self.start == "interior_point" else 16
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2))
@@ -108,10 +127,17 @@ def solve_dual_batch(problems: DualProblem, relax: Relaxation = Relaxation(),
         return jax.vmap(lambda p, lam, mu: _root_find_from(p, relax, adjoint, lam, mu, steps))
 
     dtype = problems.gravity.dtype
-    solution, mu = run(min(schedule.first_steps, relax.max_steps))(
-        problems, jnp.zeros_like(problems.gravity), jnp.full(n_rows, SemismoothNewton.mu_start, dtype))
+    first_steps = schedule.newton_first_steps()
+    if schedule.start == "interior_point":
+        # the start is a point, not part of the function: the implicit gradient is the root's
+        start = jax.vmap(lambda p: interior_point_start(p, schedule.start_steps, schedule.start_tol))(
+            jax.lax.stop_gradient(problems))
+        lam0, mu0 = start.multipliers, jnp.zeros(n_rows, dtype)
+    else:
+        lam0, mu0 = jnp.zeros_like(problems.gravity), jnp.full(n_rows, SemismoothNewton.mu_start, dtype)
+    solution, mu = run(min(first_steps, relax.max_steps))(problems, lam0, mu0)
     n_more = min(schedule.straggler_rows, n_rows)
-    if n_more <= 0 or schedule.more_steps <= 0 or schedule.first_steps >= relax.max_steps:
+    if n_more <= 0 or schedule.more_steps <= 0 or first_steps >= relax.max_steps:
         return solution
     stopped_early = status_index(optx.RESULTS.nonlinear_max_steps_reached)
 
