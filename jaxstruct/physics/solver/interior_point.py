@@ -79,6 +79,8 @@ def interior_point_start(problem: DualProblem, max_steps: int = 60, tol: float =
         dual, primal = residuals(x, z, lam)
         gap = jnp.sum(x * z) / n_used
         weight = jnp.where(used, 1 / (q + z / jnp.where(used, x, 1.0)), 0.0)
+        # factorised once for both solves; the same matrix factorised twice in a vmapped while
+        # loop left XLA's CPU runtime waiting forever here (jaxlib 0.10.2, its Eigen thread pool)
         factored = factor_hessian(weighted_hessian(problem, weight))
         d_x, d_z, d_lam = direction(factored, weight, x, z, dual, primal, x * z)  # predictor
         t = jnp.minimum(_max_step(x, d_x, used), _max_step(z, d_z, used))
