@@ -221,7 +221,7 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     callback_step_s = _mean_time(lambda: with_callback(state, batch), steps)
     prepass_step_s = _mean_time(lambda: with_prepass(state, batch), steps)
     given_step_s = _mean_time(lambda: with_callback(state, batch, inputs), steps)
-    solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp.structure, settings.physics, solver_start))
+    solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp.structure, settings.physics, settings.solver_start))
     solve_s = _mean_time(lambda: solve(leaves, inputs), steps)
     value_and_grad = jax.jit(jax.value_and_grad(
         lambda boxes, lv, inp: pl.physics_term(lv._replace(boxes=boxes), settings, inp)[0]))

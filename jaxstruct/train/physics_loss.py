@@ -357,7 +357,7 @@ clip_row_gradients.defvjp(_clip_rows_fwd, _clip_rows_bwd)
 
 
 def physics_results(leaves: LeafBoxes, structure: ContactStructure, config: PhysicsConfig,
-                    solver_start: str = "interior_point") -> PhysicsResult:
+                    solver_start: str) -> PhysicsResult:
     """MOI, Hover Penalty and forces of R shapes in float64 (a leading R axis)."""
     return batch_physics(leaves.boxes.astype(jnp.float64), structure, config, BatchSchedule(start=solver_start))
 

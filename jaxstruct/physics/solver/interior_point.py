@@ -54,7 +54,6 @@ def interior_point_start(problem: DualProblem, max_steps: int = 60, tol: float =
     used = problem.curvature > 0
     q = 1 / jnp.where(used, problem.curvature, 1.0)
     n_used = jnp.maximum(jnp.sum(used), 1)
-    dtype = problem.gravity.dtype
 
     def a_transpose(lam):
         return -generator_rates(lam, problem)  # a_j . lambda, (V, 5)
@@ -75,8 +74,7 @@ def interior_point_start(problem: DualProblem, max_steps: int = 60, tol: float =
         return d_x, d_z, d_lam
 
     def iterate(carry):
-        k, x, z, lam, _ = carry
-        dual, primal = residuals(x, z, lam)
+        k, x, z, lam, dual, primal, _ = carry
         gap = jnp.sum(x * z) / n_used
         weight = jnp.where(used, 1 / (q + z / jnp.where(used, x, 1.0)), 0.0)
         # factorised once for both solves; the same matrix factorised twice in a vmapped while
@@ -92,15 +90,17 @@ def interior_point_start(problem: DualProblem, max_steps: int = 60, tol: float =
         x, z, lam = x + t * d_x, z + t * d_z, lam + t * d_lam
         dual, primal = residuals(x, z, lam)
         error = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(primal)), jnp.max(jnp.abs(dual))), jnp.sum(x * z) / n_used)
-        return k + 1, x, z, lam, ~(error >= tol)  # a NaN stops too
+        return k + 1, x, z, lam, dual, primal, ~(error >= tol)  # a NaN stops too
 
-    ones = jnp.where(used, 1.0, 0.0).astype(dtype)
-    init = (jnp.asarray(0), ones, ones, jnp.zeros_like(problem.gravity), jnp.asarray(False))
-    k, x, z, lam, _ = jax.lax.while_loop(lambda c: (c[0] < max_steps) & ~c[4], iterate, init)
+    ones = used.astype(problem.gravity.dtype)
+    lam = jnp.zeros_like(problem.gravity)
+    init = (jnp.asarray(0), ones, ones, lam, *residuals(ones, ones, lam), jnp.asarray(False))
+    k, x, z, lam, _, _, _ = jax.lax.while_loop(lambda c: (c[0] < max_steps) & ~c[-1], iterate, init)
     active = used & (x > z)
     on_active_set = solve_factored(factor_hessian(weighted_hessian(problem, jnp.where(active, problem.curvature, 0.0))),
                                    problem.gravity)
-    # the better start of the two by the dual objective; lambda = 0 if both are unusable
+    # the best start by the dual objective: on the active set, the interior point's own, or
+    # lambda = 0 where neither is finite
     candidates = [on_active_set, lam, jnp.zeros_like(lam)]
     values = jnp.stack([dual_objective(c, problem) for c in candidates])
     values = jnp.where(jnp.isfinite(values), values, jnp.inf)
