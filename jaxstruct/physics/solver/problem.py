@@ -169,24 +169,37 @@ def dual_hessian(lam: jnp.ndarray, problem: DualProblem, mu=0.0, strict: bool = 
     return weighted_hessian(problem, problem.curvature * slope)
 
 
+def _small_matmul(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
+    """a (..., i, k) @ b (..., k, j) for a small k, as k broadcast products: XLA's CPU backend
+    runs batched dots of 3x3 and 6x3 matrices several times slower than the fused products."""
+    return sum(a[..., :, k, None] * b[..., None, k, :] for k in range(a.shape[-1]))
+
+
 def weighted_hessian(problem: DualProblem, weights: jnp.ndarray) -> jnp.ndarray:
     """I / rho + sum_j weights_j a_j a_j^T, (6P, 6P), for generator weights (V, 5): the dual
     Hessian (weights: curvature times the relu's slope) and the interior-point start's normal
     equations (weights: 1 / (q + z / x)) alike.
 
-    Assembled from 6x6 blocks per vertex with scatter-adds (jraph style), never from a dense A.
+    Assembled from 6x6 blocks per vertex with scatter-adds (jraph style), never from a dense A:
+    half of each side's diagonal block and the (part_a, part_b) block are summed into C, and
+    H = C + C^T + I / rho (the (part_b, part_a) block is the transpose of the (part_a, part_b) one).
     """
     n_parts = problem.gravity.shape[0]
-    m = jnp.einsum("vj,vjk,vjl->vkl", weights, problem.generators, problem.generators)  # (V, 3, 3)
+    g = problem.generators
+    m = _small_matmul(jnp.swapaxes(g * weights[..., None], -1, -2), g)  # (V, 3, 3): sum_j w_j g_j g_j^T
     eye = jnp.broadcast_to(jnp.eye(3, dtype=weights.dtype), m.shape)
     jac_b = jnp.concatenate([eye, _cross_matrix(problem.arm_b)], axis=1)  # (V, 6, 3)
     jac_a = -jnp.concatenate([eye, _cross_matrix(problem.arm_a)], axis=1)
-    sides = ((problem.part_a, jac_a), (problem.part_b, jac_b))
-    pair_index = jnp.concatenate([r * (n_parts + 1) + c for r, _ in sides for c, _ in sides])
-    pair_block = jnp.concatenate([jnp.einsum("vik,vkl,vjl->vij", jr, m, jc) for _, jr in sides for _, jc in sides])
-    blocks = jax.ops.segment_sum(pair_block, pair_index, (n_parts + 1) ** 2).reshape(n_parts + 1, n_parts + 1, 6, 6)
-    hess = blocks[:n_parts, :n_parts].transpose(0, 2, 1, 3).reshape(6 * n_parts, 6 * n_parts)
-    return hess + jnp.eye(6 * n_parts, dtype=weights.dtype) / problem.penalty
+    m_a, m_b = _small_matmul(jac_a, m), _small_matmul(jac_b, m)
+    jac_a_t, jac_b_t = jnp.swapaxes(jac_a, -1, -2), jnp.swapaxes(jac_b, -1, -2)
+    blocks = jnp.concatenate([_small_matmul(m_a, jac_a_t) / 2, _small_matmul(m_b, jac_b_t) / 2,
+                              _small_matmul(m_a, jac_b_t)])
+    stride = n_parts + 1
+    index = jnp.concatenate([problem.part_a * (stride + 1), problem.part_b * (stride + 1),
+                             problem.part_a * stride + problem.part_b])
+    half = jax.ops.segment_sum(blocks, index, stride**2).reshape(stride, stride, 6, 6)
+    half = half[:n_parts, :n_parts].transpose(0, 2, 1, 3).reshape(6 * n_parts, 6 * n_parts)
+    return half + half.T + jnp.eye(6 * n_parts, dtype=weights.dtype) / problem.penalty
 
 
 def factor_hessian(hess: jnp.ndarray):
