@@ -89,7 +89,12 @@ def interior_point_start(problem: DualProblem, max_steps: int = 60, tol: float =
         t = 0.99 * jnp.minimum(_max_step(x, d_x, used), _max_step(z, d_z, used))
         x, z, lam = x + t * d_x, z + t * d_z, lam + t * d_lam
         dual, primal = residuals(x, z, lam)
-        error = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(primal)), jnp.max(jnp.abs(dual))), jnp.sum(x * z) / n_used)
+        # the dual residual q x + A^T lam - z rounds at about eps |lam|: measured relative to |lam|, or a
+        # shape with large multipliers (one far from equilibrium) never meets tol and holds the
+        # whole vmapped batch at max_steps
+        dual_scale = jnp.maximum(1.0, jnp.max(jnp.abs(lam)))
+        error = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(primal)), jnp.max(jnp.abs(dual)) / dual_scale),
+                            jnp.sum(x * z) / n_used)
         return k + 1, x, z, lam, dual, primal, ~(error >= tol)  # a NaN stops too
 
     ones = used.astype(problem.gravity.dtype)
