@@ -2,6 +2,7 @@
 
 import inspect
 import json
+import time
 
 import numpy as np
 import pytest
@@ -77,3 +78,20 @@ def test_bench_moi_reports_ours_with_and_without_the_gradient(capsys):
     assert row["speedup_no_grad_device"] == pytest.approx(row["seed_ms"] / row["ours_no_grad_device_ms"])
     # the seed's trust-constr stops at its default tolerances: close to ours, not equal
     assert row["seed_minus_ours_moi_max"] < 1e-2
+
+
+def test_bench_timings_are_interleaved_medians():
+    from jaxstruct.bench.train import _median_times
+
+    calls, durations = [], {"a": iter([0.0] + [0.001, 0.2, 0.002]), "b": iter([0.0] + [0.003, 0.003, 0.003])}
+
+    def timed(name):
+        def call():
+            calls.append(name)
+            time.sleep(next(durations[name]))
+        return call
+
+    median = _median_times({"a": timed("a"), "b": timed("b")}, rounds=3)
+    assert calls == ["a", "b"] + ["a", "b"] * 3  # a warm call each, then one call each a round
+    assert 0.002 <= median["a"] < 0.03  # the median, not the mean (0.068) nor the slow outlier
+    assert 0.003 <= median["b"] < 0.03

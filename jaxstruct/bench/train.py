@@ -160,14 +160,23 @@ def _timed(step, state, batch, steps: int):
     return state, later if later is not None else metrics, compile_s, step_s
 
 
-def _mean_time(fn, repeats: int) -> float:
+def _median_times(fns: dict, rounds: int) -> dict:
+    """Median seconds of a call of each of ``fns`` (name → no-argument function), each called
+    once (waited for) before timing, then once a round for ``rounds`` rounds, the functions in
+    turn. Interleaved, a drift of this machine's speed (the same call varies by half between
+    minutes here) reaches every function alike, and the ratios hold."""
     import jax
+    import numpy as np
 
-    jax.block_until_ready(fn())
-    tick = time.perf_counter()
-    for _ in range(repeats):
+    for fn in fns.values():
         jax.block_until_ready(fn())
-    return (time.perf_counter() - tick) / repeats
+    times = {name: [] for name in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            tick = time.perf_counter()
+            jax.block_until_ready(fn())
+            times[name].append(time.perf_counter() - tick)
+    return {name: float(np.median(t)) for name, t in times.items()}
 
 
 def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 10, distinct: int = 8,
@@ -176,8 +185,9 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     """Step time with MOI + HP in the loss over the step without, same batch, same process.
 
     The baseline trains ``pretrain_steps`` steps first so that the physics sees chair-like
-    boxes, not the random network's pile. Every step is then timed on that one state and batch,
-    ``steps`` calls each (the state is not advanced): the step without physics (``step_s``), with
+    boxes, not the random network's pile. Every step is then timed on that one state and batch
+    (the state is not advanced), the median of ``steps`` rounds in which each timed call runs
+    once (``_median_times``): the step without physics (``step_s``), with
     the host callback (``physics_step_s``), with the host pre-pass (``prepass_step_s``) and given
     the host's answer as inputs. The same state matters: a physics step moves the boxes, and the
     solver's Newton steps depend on them, so steps timed as training advances compare different
@@ -215,17 +225,19 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
 
     leaves = jax.jit(physics.prepass_leaves)(state.params, batch, step_keys(state)[1])
     host = jax.device_get(leaves)
-    interfaces_s = _mean_time(lambda: pl.host_physics(host.boxes, host.mask, host.scored, settings), steps)
     inputs = pl.prepass_inputs(leaves, settings)
-    base_step_s = _mean_time(lambda: baseline(state, batch), steps)
-    callback_step_s = _mean_time(lambda: with_callback(state, batch), steps)
-    prepass_step_s = _mean_time(lambda: with_prepass(state, batch), steps)
-    given_step_s = _mean_time(lambda: with_callback(state, batch, inputs), steps)
     solve = jax.jit(lambda lv, inp: pl.physics_results(lv, inp.structure, settings.physics, settings.solver_start))
-    solve_s = _mean_time(lambda: solve(leaves, inputs), steps)
     value_and_grad = jax.jit(jax.value_and_grad(
         lambda boxes, lv, inp: pl.physics_term(lv._replace(boxes=boxes), settings, inp)[0]))
-    gradient_s = _mean_time(lambda: value_and_grad(leaves.boxes, leaves, inputs), steps) - solve_s
+    median = _median_times({
+        "base": lambda: baseline(state, batch), "callback": lambda: with_callback(state, batch),
+        "prepass": lambda: with_prepass(state, batch), "given": lambda: with_callback(state, batch, inputs),
+        "interfaces": lambda: pl.host_physics(host.boxes, host.mask, host.scored, settings),
+        "solve": lambda: solve(leaves, inputs), "value_and_grad": lambda: value_and_grad(leaves.boxes, leaves, inputs),
+    }, steps)
+    base_step_s, callback_step_s, prepass_step_s = median["base"], median["callback"], median["prepass"]
+    given_step_s, interfaces_s, solve_s = median["given"], median["interfaces"], median["solve"]
+    gradient_s = median["value_and_grad"] - solve_s
     result = jax.device_get(solve(leaves, inputs))
     include = np.asarray(host.scored) & np.asarray(inputs.fits)
     extra_s = callback_step_s - base_step_s

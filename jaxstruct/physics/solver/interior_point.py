@@ -97,9 +97,12 @@ def interior_point_start(problem: DualProblem, max_steps: int = 60, tol: float =
                             jnp.sum(x * z) / n_used)
         return k + 1, x, z, lam, dual, primal, ~(error >= tol)  # a NaN stops too
 
-    ones = used.astype(problem.gravity.dtype)
+    # x = z = 1 / sqrt(n) for n generators: the forces share a weight of 1 (normalised units),
+    # and this start between 1 / n and 1 took 1-5 fewer iterations at the batch's slowest shape
+    # than x = z = 1 on the saved chairs
+    start = used * jax.lax.rsqrt(n_used.astype(problem.gravity.dtype))
     lam = jnp.zeros_like(problem.gravity)
-    init = (jnp.asarray(0), ones, ones, lam, *residuals(ones, ones, lam), jnp.asarray(False))
+    init = (jnp.asarray(0), start, start, lam, *residuals(start, start, lam), jnp.asarray(False))
     k, x, z, lam, _, _, _ = jax.lax.while_loop(lambda c: (c[0] < max_steps) & ~c[-1], iterate, init)
     active = used & (x > z)
     on_active_set = solve_factored(factor_hessian(weighted_hessian(problem, jnp.where(active, problem.curvature, 0.0))),
