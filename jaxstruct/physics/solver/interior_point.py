@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxstruct.physics.solver.problem import (DualProblem, contact_wrenches, dual_objective, factor_hessian,
-                                              generator_rates, solve_factored, weighted_hessian)
+                                              generator_rates, solve_factored, solve_hessian, weighted_hessian)
 
 
 class InteriorPointStart(NamedTuple):
@@ -105,8 +105,7 @@ def interior_point_start(problem: DualProblem, max_steps: int = 60, tol: float =
     init = (jnp.asarray(0), start, start, lam, *residuals(start, start, lam), jnp.asarray(False))
     k, x, z, lam, _, _, _ = jax.lax.while_loop(lambda c: (c[0] < max_steps) & ~c[-1], iterate, init)
     active = used & (x > z)
-    on_active_set = solve_factored(factor_hessian(weighted_hessian(problem, jnp.where(active, problem.curvature, 0.0))),
-                                   problem.gravity)
+    on_active_set = solve_hessian(weighted_hessian(problem, jnp.where(active, problem.curvature, 0.0)), problem.gravity)
     # the best start by the dual objective: on the active set, the interior point's own, or
     # lambda = 0 where neither is finite
     candidates = [on_active_set, lam, jnp.zeros_like(lam)]
