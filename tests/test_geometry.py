@@ -195,3 +195,7 @@ def test_hovering_bridges_name_each_hovering_cluster_and_its_closest_gap():
     for name in alone._fields:
         np.testing.assert_array_equal(getattr(alone, name), getattr(reordered, name), err_msg=name)
     assert hovering_bridges_batch([]) == [] and compute_interfaces_batch([]) == []  # a batch with no scored shape
+    # the flag alone (no gap search): a shape hovers where it has a cluster
+    from jaxstruct.geometry.interfaces import hovering_batch
+
+    assert list(hovering_batch(shapes)) == [True, False, True] and hovering_batch([]).shape == (0,)

@@ -305,6 +305,35 @@ def test_host_bridges_of_a_batch_with_no_scored_shape_are_empty():
     assert (slots.part[1, 0], slots.support[1, 0]) == (1, 0)
 
 
+def test_host_physics_finds_the_same_hovering_and_structures_with_and_without_the_bridge_search():
+    """Without ``w_hover_gap`` the host skips the closest-gap search but flags the same shapes as
+    hovering; the structures, padded all at once, are each shape's own ``pad_structure``."""
+    from jaxstruct.geometry.interfaces import compute_interfaces
+    from jaxstruct.physics.system import empty_structure, pad_structure
+
+    rng = np.random.default_rng(3)
+    trees = [generate_chair(shape_rng(5, i)) for i in range(6)]
+    boxes, mask = np.tile(UNIT_BOX, (6, 32, 1)), np.zeros((6, 32), bool)
+    for r, tree in enumerate(trees):
+        b = np.asarray(leaf_boxes(tree), np.float64)
+        if r % 2:
+            b[:, :3] += rng.normal(0, 0.02, (len(b), 3))  # some parts lift off
+        boxes[r, :len(b)], mask[r, :len(b)] = b, True
+    scored = np.array([True, True, False, True, True, True])
+    settings = dataclasses.replace(SETTINGS, max_parts=32, max_vertices=384)
+    plain = pl.host_physics(boxes, mask, scored, settings)
+    searched = pl.host_physics(boxes, mask, scored, dataclasses.replace(settings, w_hover_gap=1.0))
+    assert not plain.bridges.mask.any() and searched.bridges.mask.any()
+    np.testing.assert_array_equal(plain.hovering, searched.hovering)
+    assert 0 < plain.hovering.sum() < scored.sum() and not plain.hovering[2]
+    np.testing.assert_array_equal(plain.hovering, np.any(searched.bridges.mask, axis=1))
+    for r in range(6):
+        own = pad_structure(compute_interfaces(boxes[r][mask[r]]), 32, 384) if scored[r] else None
+        for name, field in zip(plain.structure._fields, plain.structure):
+            expected = getattr(own, name) if own is not None else getattr(empty_structure(32, 384), name)
+            np.testing.assert_array_equal(field[r], expected, err_msg=f"row {r} {name}")
+
+
 def test_fraction_scores_a_random_subset_of_rows(config, batch, params):
     loss = pl.PhysicsLoss(dataclasses.replace(SETTINGS, fraction=0.5), config)
     forward = vae.forward(params, batch, KEY, config)

@@ -132,6 +132,31 @@ def _hovering_support_pairs(hovering: np.ndarray, support: np.ndarray) -> np.nda
     return np.stack([np.repeat(hovering, len(support)), np.tile(support, len(hovering))], axis=1)
 
 
+def _contact_components(shapes: list[np.ndarray], config: ContactConfig):
+    """``(frames, layout, labels)`` of many shapes (leaf boxes (P_i, 12) each): all shapes' frames
+    with their grounds (the global layout), and per shape the connected-component label of each
+    of its parts and its ground (index P_i) under the candidate pairs of ``compute_interfaces_batch``
+    (rule 1: SAT gap within ``contact_tol``, resting within ``ground_tol`` of the lowest point)."""
+    layout = _BatchLayout.of([len(b) for b in shapes])
+    parts = np.concatenate(shapes) if shapes else np.zeros((0, 12))
+    part_frames = box_frames(parts)
+    lowest = corners(part_frames)[..., 1].min(axis=1)
+    frames = _with_grounds(part_frames, lowest, layout, config)
+    pairs = _candidate_pairs(part_frames, lowest, layout, config)
+    shape_of = np.searchsorted(layout.base, pairs[:, 0], side="right") - 1
+    labels = [_components(pairs[shape_of == s] - base, int(n) + 1) for s, (n, base) in
+              enumerate(zip(layout.sizes, layout.base))]
+    return frames, layout, labels
+
+
+def hovering_batch(boxes_list: list[np.ndarray], config: ContactConfig = ContactConfig()) -> np.ndarray:
+    """Whether each of many shapes (leaf boxes (P_i, 12) each) has a hovering part, (S,) bool: the
+    shapes ``hovering_bridges_batch`` finds a cluster in, without its gap search."""
+    shapes = [np.asarray(b, dtype=np.float64).reshape(-1, 12) for b in boxes_list]
+    return np.array([bool(np.any(labels[:-1] != labels[-1])) for labels in _contact_components(shapes, config)[2]],
+                    bool)
+
+
 def hovering_bridges_batch(boxes_list: list[np.ndarray], config: ContactConfig = ContactConfig()) -> list[HoverBridges]:
     """``HoverBridges`` of many shapes (leaf boxes (P_i, 12) each), vectorised over all of them.
 
@@ -140,17 +165,10 @@ def hovering_bridges_batch(boxes_list: list[np.ndarray], config: ContactConfig =
     a pair whose interface is smaller than ``min_area``.
     """
     shapes = [np.asarray(b, dtype=np.float64).reshape(-1, 12) for b in boxes_list]
-    layout = _BatchLayout.of([len(b) for b in shapes])
-    parts = np.concatenate(shapes) if shapes else np.zeros((0, 12))
-    part_frames = box_frames(parts)
-    lowest = corners(part_frames)[..., 1].min(axis=1)
-    frames = _with_grounds(part_frames, lowest, layout, config)
-    pairs = _candidate_pairs(part_frames, lowest, layout, config)
-    shape_of = np.searchsorted(layout.base, pairs[:, 0], side="right") - 1
+    frames, layout, labels_of = _contact_components(shapes, config)
     queries, clusters = [], []  # per shape: its (hovering part, support) pairs, local; each pair's cluster
-    for s, (n, base) in enumerate(zip(layout.sizes, layout.base)):
-        labels = _components(pairs[shape_of == s] - base, int(n) + 1)  # the ground is index n
-        hovering = np.flatnonzero(labels[:n] != labels[n])
+    for labels, n in zip(labels_of, layout.sizes):
+        hovering = np.flatnonzero(labels[:n] != labels[n])  # the ground is index n
         support = np.concatenate([np.flatnonzero(labels[:n] == labels[n]), [n]])
         queries.append(_hovering_support_pairs(hovering, support))
         clusters.append(np.repeat(labels[hovering], len(support)))

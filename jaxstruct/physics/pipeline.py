@@ -19,7 +19,7 @@ import numpy as np
 from jaxstruct.geometry.interfaces import Interfaces, compute_interfaces_batch
 from jaxstruct.physics.force_model import ForceSystem
 from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, physics_loss, shape_physics
-from jaxstruct.physics.system import ContactStructure, force_system, pad_boxes, pad_structure
+from jaxstruct.physics.system import force_system, pad_boxes, pad_structures
 
 
 class ShapeScore(NamedTuple):
@@ -70,9 +70,7 @@ def stack_padded(boxes_list: list[np.ndarray], interfaces: list[Interfaces], buc
     """Padded device arrays for shapes of one bucket: boxes (B, P, 12) and a ContactStructure
     with a leading batch axis."""
     boxes = np.stack([pad_boxes(b, bucket.n_parts) for b in boxes_list])
-    structures = [pad_structure(f, bucket.n_parts, bucket.n_verts) for f in interfaces]
-    structure = ContactStructure(*(np.stack(field) for field in zip(*structures)))
-    return jnp.asarray(boxes), jax.tree.map(jnp.asarray, structure)
+    return jnp.asarray(boxes), jax.tree.map(jnp.asarray, pad_structures(interfaces, bucket.n_parts, bucket.n_verts))
 
 
 @functools.cache

@@ -7,14 +7,14 @@ Arrays are per shape and padded; ``jax.vmap`` adds the batch axis.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.frames import box_rotations_jax
-from jaxstruct.geometry.interfaces import ContactConfig, HoverBridges, Interfaces, compute_interfaces
+from jaxstruct.geometry.interfaces import ContactConfig, HoverBridges, Interfaces
 from jaxstruct.physics.force_model import ForceSystem
 
 
@@ -42,45 +42,68 @@ class ContactStructure(NamedTuple):
     closes_gap: jnp.ndarray
 
 
-def pad_structure(interfaces: Interfaces, n_parts: int, n_verts: int) -> ContactStructure:
-    """Host interfaces of a shape → padded numpy ContactStructure (ground moved to index n_parts)."""
-    p, v = interfaces.n_parts, len(interfaces.vert_iface)
-    if p > n_parts or v > n_verts:
-        raise ValueError(f"shape with {p} parts / {v} vertices does not fit a ({n_parts}, {n_verts}) bucket")
+def pad_structures(found: Sequence[Interfaces | None], n_parts: int, n_verts: int) -> ContactStructure:
+    """Host interfaces of R shapes → one padded numpy ContactStructure with a leading R axis
+    (each shape's ground moved to index n_parts; None: the empty structure, no part and no
+    vertex). Filled with one scatter a field over all shapes' vertices."""
+    for f in found:
+        if f is not None and (f.n_parts > n_parts or len(f.vert_iface) > n_verts):
+            raise ValueError(f"shape with {f.n_parts} parts / {len(f.vert_iface)} vertices does not fit a "
+                             f"({n_parts}, {n_verts}) bucket")
+    r = len(found)
+    real = [(i, f) for i, f in enumerate(found) if f is not None]
+    parts = np.zeros(r, np.int64)
+    counts = np.zeros(r, np.int64)
+    for i, f in real:
+        parts[i], counts[i] = f.n_parts, len(f.vert_iface)
+    row = np.repeat(np.arange(r), counts)
+    col = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    shape_parts = parts[row]
 
-    def part_index(x):
-        x = np.asarray(x)
-        return np.where(x == p, n_parts, x).astype(np.int32)
-
-    def per_vertex(x, fill=0):
-        out = np.full((n_verts,) + np.shape(x)[1:], fill, dtype=np.asarray(x).dtype)
-        out[:v] = x
+    def per_vertex(field, fill, dtype, index=False):
+        values = [getattr(f, field)[f.vert_iface] for _, f in real]
+        out = np.full((r, n_verts) + (values[0].shape[1:] if values else ()), fill, dtype)
+        if values:
+            x = np.concatenate(values)
+            if index:  # the ground, index P of its shape, becomes n_parts
+                x = np.where(x == shape_parts, n_parts, x)
+            out[row, col] = x
         return out
 
-    it = interfaces.vert_iface
-    planes = interfaces.vert_planes.copy()
-    planes[..., 0] = part_index(planes[..., 0])
+    planes = np.zeros((r, n_verts, 2, 2), np.int32)
+    if real:
+        flat = np.concatenate([f.vert_planes for _, f in real])
+        flat[..., 0] = np.where(flat[..., 0] == shape_parts[:, None], n_parts, flat[..., 0])
+        planes[row, col] = flat
+    grounded = np.zeros((r, n_parts), bool)
+    for i, f in real:
+        grounded[i, :f.n_parts] = f.grounded
     return ContactStructure(
-        part_mask=per_part(np.ones(p, bool), n_parts, False),
-        grounded=per_part(interfaces.grounded, n_parts, False),
-        mask=per_vertex(np.ones(v, bool), False),
-        part_a=per_vertex(part_index(interfaces.part_a[it])),
-        part_b=per_vertex(part_index(interfaces.part_b[it])),
-        owner=per_vertex(part_index(interfaces.owner[it])),
-        other=per_vertex(part_index(interfaces.other[it])),
-        axis=per_vertex(interfaces.axis[it].astype(np.int32)),
-        sign=per_vertex(interfaces.sign[it].astype(np.float64), 1.0),
-        planes=per_vertex(planes.astype(np.int32)),
-        grow_per_size=per_vertex(interfaces.grow_per_size[it].astype(np.float64)),
-        grow_fixed=per_vertex(interfaces.grow_fixed[it].astype(np.float64)),
-        closes_gap=per_vertex(interfaces.closes_gap[it].astype(bool), False),
+        part_mask=np.arange(n_parts) < parts[:, None],
+        grounded=grounded,
+        mask=np.arange(n_verts) < counts[:, None],
+        part_a=per_vertex("part_a", 0, np.int32, True),
+        part_b=per_vertex("part_b", 0, np.int32, True),
+        owner=per_vertex("owner", 0, np.int32, True),
+        other=per_vertex("other", 0, np.int32, True),
+        axis=per_vertex("axis", 0, np.int32),
+        sign=per_vertex("sign", 1.0, np.float64),
+        planes=planes,
+        grow_per_size=per_vertex("grow_per_size", 0.0, np.float64),
+        grow_fixed=per_vertex("grow_fixed", 0.0, np.float64),
+        closes_gap=per_vertex("closes_gap", False, bool),
     )
+
+
+def pad_structure(interfaces: Interfaces, n_parts: int, n_verts: int) -> ContactStructure:
+    """Host interfaces of a shape → padded numpy ContactStructure (ground moved to index n_parts)."""
+    return ContactStructure(*(field[0] for field in pad_structures([interfaces], n_parts, n_verts)))
 
 
 def empty_structure(n_parts: int, n_verts: int) -> ContactStructure:
     """A padded structure with no part and no vertex (a shape left out of the physics): its
     MOI and Hover Penalty are 0 with finite gradients."""
-    return pad_structure(compute_interfaces(np.zeros((0, 12))), n_parts, n_verts)
+    return ContactStructure(*(field[0] for field in pad_structures([None], n_parts, n_verts)))
 
 
 def per_part(x: np.ndarray, n_parts: int, fill) -> np.ndarray:

@@ -93,7 +93,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.data.batch import TreeBatch
-from jaxstruct.geometry.interfaces import ContactConfig, HoverBridges, compute_interfaces_batch, hovering_bridges_batch
+from jaxstruct.geometry.interfaces import (ContactConfig, HoverBridges, compute_interfaces_batch, hovering_batch,
+                                           hovering_bridges_batch)
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch
@@ -101,7 +102,7 @@ from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics, g
 from jaxstruct.physics.pipeline import bucket_for
 from jaxstruct.physics.solver import BatchSchedule
 from jaxstruct.physics.solver.problem import scales
-from jaxstruct.physics.system import UNIT_BOX, BridgeSlots, ContactStructure, empty_structure, pad_bridges, pad_structure
+from jaxstruct.physics.system import UNIT_BOX, BridgeSlots, ContactStructure, pad_bridges, pad_structures
 
 DECODINGS = ("teacher_forced", "posterior", "prior", "both")
 HOST_MODES = ("callback", "prepass")
@@ -254,16 +255,11 @@ def host_contact_structures(boxes: np.ndarray, mask: np.ndarray, scored: np.ndar
     than ``max_vertices`` interface vertices does not fit and gets the empty structure."""
     r, p = mask.shape
     scored_rows = np.flatnonzero(scored)
-    interfaces = dict(zip(scored_rows, compute_interfaces_batch(
-        [np.asarray(boxes[i][mask[i]], np.float64) for i in scored_rows], contact)))
-    rows, fits = [], np.zeros(r, bool)
-    empty = empty_structure(p, max_vertices)
-    for i in range(r):
-        row = empty
-        if i in interfaces and len(interfaces[i].vert_iface) <= max_vertices:
-            row, fits[i] = pad_structure(interfaces[i], p, max_vertices), True
-        rows.append(row)
-    return ContactStructure(*(np.stack(field) for field in zip(*rows))), fits
+    found: list = [None] * r
+    for i, f in zip(scored_rows, compute_interfaces_batch([np.asarray(boxes[i][mask[i]], np.float64)
+                                                          for i in scored_rows], contact)):
+        found[i] = f if len(f.vert_iface) <= max_vertices else None
+    return pad_structures(found, p, max_vertices), np.array([f is not None for f in found], bool)
 
 
 class HostPhysics(NamedTuple):
@@ -278,6 +274,10 @@ class HostPhysics(NamedTuple):
     hovering: Any
 
 
+def _no_bridges(p: int) -> BridgeSlots:
+    return pad_bridges(HoverBridges(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)), 0, p)
+
+
 def host_bridges(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray,
                  verdict: ContactConfig) -> tuple[BridgeSlots, np.ndarray]:
     """Each scored shape's hovering clusters and their closest gaps (numpy in, numpy out):
@@ -286,19 +286,34 @@ def host_bridges(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray,
     scored_rows = np.flatnonzero(scored)
     found = dict(zip(scored_rows, hovering_bridges_batch([np.asarray(boxes[i][mask[i]], np.float64)
                                                           for i in scored_rows], verdict)))
-    empty = pad_bridges(HoverBridges(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)), 0, p)
+    empty = _no_bridges(p)
     rows = [pad_bridges(found[i], int(mask[i].sum()), p) if i in found else empty for i in range(r)]
     slots = BridgeSlots(*(np.stack(field) for field in zip(*rows)))
     return slots, np.any(slots.mask, axis=1)
 
 
+def host_hovering(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray, verdict: ContactConfig) -> np.ndarray:
+    """Whether each scored shape has a hovering part (``host_bridges``'s ``hovering`` without its
+    gap search): boxes (R, P, 12), mask (R, P), scored (R,) → (R,) bool, False where not scored."""
+    hovering = np.zeros(len(mask), bool)
+    scored_rows = np.flatnonzero(scored)
+    hovering[scored_rows] = hovering_batch([np.asarray(boxes[i][mask[i]], np.float64) for i in scored_rows], verdict)
+    return hovering
+
+
 def host_physics(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray, settings: "PhysicsLossSettings") -> HostPhysics:
     """``HostPhysics`` of R shapes: interfaces with ``reach``'s tolerances, bridges with
-    ``hover_contact``'s, ``hovering`` by the verdict's."""
+    ``hover_contact``'s (none without ``w_hover_gap``: only its term reads them), ``hovering``
+    by the verdict's."""
     structure, fits = host_contact_structures(boxes, mask, scored, settings.max_vertices, settings.host_contact())
-    bridges, hovering = host_bridges(boxes, mask, scored, settings.physics.contact)
-    if settings.w_hover_gap > 0 and settings.hover_contact() != settings.physics.contact:  # only the term reads them
-        bridges = host_bridges(boxes, mask, scored, settings.hover_contact())[0]
+    verdict = settings.physics.contact
+    if settings.w_hover_gap > 0:
+        bridges, hovering = host_bridges(boxes, mask, scored, settings.hover_contact())
+        if settings.hover_contact() != verdict:
+            hovering = host_hovering(boxes, mask, scored, verdict)
+    else:
+        bridges = BridgeSlots(*(np.stack([field] * len(mask)) for field in _no_bridges(mask.shape[1])))
+        hovering = host_hovering(boxes, mask, scored, verdict)
     return HostPhysics(structure, fits, bridges, hovering)
 
 
