@@ -434,6 +434,25 @@ def test_the_interior_point_start_leaves_newton_a_few_steps(chair_boxes):
     np.testing.assert_allclose(value(warm.multipliers, problems), value(cold.multipliers, problems), rtol=1e-12)
 
 
+def test_the_interior_point_stops_on_a_shape_far_from_equilibrium():
+    """A teacher-forced decoding of the bench's chairs after 102 training steps (8 leaves, its
+    multipliers reach |lambda| ~150): the dual residual rounds at about eps |lambda|, above an
+    absolute 1e-14, so a stop that does not scale it by |lambda| runs the interior point to its
+    60-iteration cap (measured: 60, and 18 with the scaled test). It stops well before, and
+    exact Newton from its start ends at the root in a few steps (smoothing Newton from
+    lambda = 0 runs out of its 100 steps here, measured)."""
+    from jaxstruct.physics.solver import interior_point_start, newton_root_find
+
+    boxes = leaf_boxes(load_shape(os.path.join(os.path.dirname(__file__), "data", "trained_far_from_equilibrium.json")))
+    b, structure = padded(boxes)
+    problem = dual_problem(force_system(b, structure, CONFIG.contact), CONFIG.relax)[0]
+    start = interior_point_start(problem)
+    assert float(jnp.max(jnp.abs(start.multipliers))) > 50  # far from equilibrium
+    assert int(start.iterations) <= 30
+    warm = newton_root_find(problem, CONFIG.relax, start.multipliers, 0.0, CONFIG.relax.max_steps)
+    assert status_message(warm.status) == "successful" and int(warm.num_steps) <= 3
+
+
 def test_an_unknown_solver_start_is_refused():
     from jaxstruct.physics.solver import BatchSchedule
 
