@@ -27,9 +27,6 @@ model:
   hidden_size: 128
   decode_max_nodes: 64
   decode_level_width: 16
-  # the sym / adj terms on the batch's real edges packed into half their slots: the same losses,
-  # a step 12 % faster for 25 s more compile (README, "Speed of the jitted train step")
-  loss_slot_capacity: 0.5
 
 train:
   epochs: 76

@@ -465,34 +465,6 @@ def test_subtree_terms_match_brute_force(sem):
     np.testing.assert_allclose(sym, expected_sym, rtol=1e-3, atol=1e-7)
 
 
-def test_slot_values_packs_the_real_slots_and_falls_back_when_they_do_not_fit():
-    """``losses.slot_values``: the term on the real slots packed into a share of the padded
-    ones gives the padded computation's values and gradients; a batch with more real slots than
-    that computes every slot. Which ran is read off the leading size the term saw."""
-    rng = np.random.default_rng(0)
-    box_a = jnp.asarray(np.concatenate([rng.normal(0, 0.5, (4, 10, 3)), rng.uniform(0.1, 1, (4, 10, 3)),
-                                        np.tile([1.0, 0, 0, 0, 1, 0], (4, 10, 1))], -1), jnp.float32)
-    box_b = box_a[:, ::-1] + 0.1
-    sparse = jnp.asarray(rng.random((4, 10)) < 0.2)
-    dense = jnp.asarray(rng.random((4, 10)) < 0.8)
-    closest = losses._closest_pair
-
-    def total(capacity, mask):
-        return lambda a: jnp.sum(losses.slot_values(closest, mask, (a, box_b), 0.0, capacity))
-
-    for mask in (sparse, dense):
-        padded = jnp.where(mask, closest(box_a, box_b), 0.0)
-        packed = losses.slot_values(closest, mask, (box_a, box_b), 0.0, 0.5)
-        np.testing.assert_allclose(packed, padded, rtol=1e-5, atol=1e-8)  # float32, fused differently
-        np.testing.assert_allclose(jax.grad(total(0.5, mask))(box_a), jax.grad(total(1.0, mask))(box_a), rtol=1e-5,
-                                   atol=1e-7)
-    assert float(jnp.abs(jax.grad(total(0.5, sparse))(box_a)).max()) > 0
-    seen = lambda x: jnp.full(x.shape[:-1], float(x.shape[0]))  # noqa: E731
-    fill = -1.0
-    assert set(np.unique(losses.slot_values(seen, sparse, (box_a,), fill, 0.5))) == {fill, 20.0}  # 20 packed rows
-    assert set(np.unique(losses.slot_values(seen, dense, (box_a,), fill, 0.5))) == {fill, 4.0}  # all 4 x 10 slots
-
-
 def test_sibling_losses_vanish_on_exact_ground_truth(sem):
     chair = simple_chair()
     b = trees_to_batch([chair], fit_spec([chair]), sem)

@@ -51,32 +51,10 @@ def canonical_box(box: jax.Array) -> jax.Array:
     return jnp.concatenate([box[..., :6], rot[..., 0], rot[..., 1]], axis=-1)
 
 
-@jax.custom_vjp
 def box_points(box: jax.Array) -> jax.Array:
-    """(..., 12) -> (..., 150, 3) surface samples of the box: c + R (u * s) for the unit cube's
-    samples u. Its backward pass reduces the points' cotangent with two matrix products against
-    the 150 samples, where autodiff's reduces a trailing axis of 3 (slow on XLA:CPU)."""
+    """(..., 12) -> (..., 150, 3) surface samples of the box."""
     local = jnp.asarray(UNIT_CUBE) * box[..., None, 3:6]
     return rotate_points(box_rotations_jax(box), local) + box[..., None, 0:3]
-
-
-def _box_points_fwd(box):
-    return box_points(box), box
-
-
-def _box_points_bwd(box, g):
-    # g (..., 150, 3): dc_i = sum_p g_pi; M_ik = sum_p g_pi u_pk; ds_k = sum_i R_ik M_ik; dR_ik = M_ik s_k
-    lead = g.shape[:-2]
-    flat = jnp.swapaxes(g, -1, -2).reshape((-1, g.shape[-2]))  # (... * 3, 150)
-    g_center = (flat @ jnp.ones(g.shape[-2], g.dtype)).reshape(lead + (3,))
-    moment = (flat @ jnp.asarray(UNIT_CUBE, g.dtype)).reshape(lead + (3, 3))  # (..., i, k)
-    rot, rot_vjp = jax.vjp(box_rotations_jax, box)
-    g_size = jnp.sum(rot * moment, axis=-2)
-    g_box = rot_vjp(moment * box[..., None, 3:6])[0]
-    return (g_box.at[..., 0:3].add(g_center).at[..., 3:6].add(g_size),)
-
-
-box_points.defvjp(_box_points_fwd, _box_points_bwd)
 
 
 def surface_weights(size: jax.Array) -> jax.Array:

@@ -62,13 +62,6 @@ class ModelConfig:
     # it: on the three chairs of the overfit test, children change slot in 49 % of the steps and
     # every jump of the loss by more than 5 follows one, so the loss stops falling near 12
     match_existence: bool = False
-    # < 1: the sym and adj terms' box samples are computed for the real edges and pairs of the
-    # batch packed into this share of their padded slots (the data's longest lists set the
-    # padding: on the quick chairs 25 % of the sym-edge slots are real), or for every slot when
-    # the batch's real ones do not fit (``losses.slot_values``): the same losses either way, a
-    # faster step (quick chairs at 0.5: 443 ms against 504) for a longer compile (83 s against
-    # 58: both branches are compiled); 1: every slot, one branch
-    loss_slot_capacity: float = 1.0
     exists_threshold: float = 0.5
     edge_threshold: float = 0.5
     leaf_threshold: float = 0.5

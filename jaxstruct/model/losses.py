@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 
 from jaxstruct.data.batch import TreeBatch
@@ -27,31 +26,6 @@ _FAR = 1e6  # distance² standing in for a masked-out box
 def _sum_shape(x: jax.Array) -> jax.Array:
     """(B, ...) -> (B,)."""
     return jnp.sum(x.reshape(x.shape[0], -1), axis=1)
-
-
-def slot_values(term, mask: jax.Array, inputs: tuple, fill: float, capacity: float) -> jax.Array:
-    """``jnp.where(mask, term(*inputs), fill)``, with ``term`` evaluated on the real slots only.
-
-    mask (B, E) bool marks the real slots (edges, pairs) of each shape; inputs are arrays
-    (B, E, ...); term maps arrays with any leading slot dims (..., ...) to values (...). The real
-    slots of the whole batch are packed (in order) into ``ceil(capacity * B * E)`` rows, the term
-    is computed there and its values scattered back, so the work follows the real slots, not the
-    padding the batch's longest list sets. A batch whose real slots do not fit computes every
-    slot (``lax.cond``: both are compiled, one runs). Same values and gradients either way.
-    """
-    b, e = mask.shape
-    rows = int(np.ceil(capacity * b * e))
-    padded = lambda xs: jnp.where(mask, term(*xs), fill)  # noqa: E731
-    if rows >= b * e:
-        return padded(inputs)
-
-    def packed(xs):
-        index = jnp.nonzero(mask.reshape(-1), size=rows, fill_value=b * e)[0]  # past the end: unused rows
-        flat = [x.reshape((b * e,) + x.shape[2:])[jnp.minimum(index, b * e - 1)] for x in xs]
-        values = term(*flat)
-        return jnp.full((b * e,), fill, values.dtype).at[index].set(values, mode="drop").reshape(b, e)
-
-    return jax.lax.cond(jnp.sum(mask) <= rows, packed, padded, tuple(inputs))
 
 
 def node_losses(tf: TeacherForced, batch: TreeBatch) -> dict[str, jax.Array]:
@@ -111,36 +85,27 @@ def edge_maps(tf: TeacherForced, batch: TreeBatch) -> tuple[jax.Array, jax.Array
     return box_a, box_b, symmetry_map(box_a, box_b, jnp.asarray(batch.edge_type))
 
 
-def _symmetric_chamfer(sym_map: jax.Array, sym_a: jax.Array, sym_b: jax.Array) -> jax.Array:
-    to_b, to_a = mapped_chamfer(sym_map, sym_a, sym_b)
-    return surface_mean(to_b, sym_a[..., 3:6]) + surface_mean(to_a, sym_b[..., 3:6])
-
-
-def _closest_pair(box_a: jax.Array, box_b: jax.Array) -> jax.Array:
-    return jnp.min(nearest_sample_squared(box_points(box_a), box_b), axis=-1)
-
-
-def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: jax.Array,
-                   capacity: float = 1.0) -> dict[str, jax.Array]:
+def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: jax.Array) -> dict[str, jax.Array]:
     """Sym / adj losses between the predicted boxes of every listed edge's two children.
 
     Sym: area-weighted two-way chamfer after mapping a by the symmetry (not halved).
     Adj: StructureNet's ``dist1.min() + dist2.min()`` = twice the closest sample pair.
-    Each is evaluated on its own edges only (``batch.sym_edges`` / ``batch.adj_edges``); the
-    sym edges packed into ``capacity`` of their slots (``slot_values``).
+    Each is evaluated on its own edges only (``batch.sym_edges`` / ``batch.adj_edges``).
     """
     def edge_subset(index, *per_edge):  # rows of (B, E, ...) arrays; -1 reads zeros
         return [structure.gather_nodes(structure.with_dump_row(x), index) for x in per_edge]
 
     sym_a, sym_b, sym_map = edge_subset(batch.sym_edges, box_a, box_b, maps)
-    sym = slot_values(_symmetric_chamfer, jnp.asarray(batch.sym_edges >= 0), (sym_map, sym_a, sym_b), 0.0, capacity)
+    to_b, to_a = mapped_chamfer(sym_map, sym_a, sym_b)
+    sym = surface_mean(to_b, sym_a[..., 3:6]) + surface_mean(to_a, sym_b[..., 3:6])
     adj_a, adj_b = edge_subset(batch.adj_edges, box_a, box_b)
-    adj = 2 * _closest_pair(adj_a, adj_b)
-    return {"sym": _sum_shape(sym), "adj": _sum_shape(jnp.where(jnp.asarray(batch.adj_edges >= 0), adj, 0.0))}
+    adj = 2 * jnp.min(nearest_sample_squared(box_points(adj_a), adj_b), axis=-1)
+    return {"sym": _sum_shape(jnp.where(jnp.asarray(batch.sym_edges >= 0), sym, 0.0)),
+            "adj": _sum_shape(jnp.where(jnp.asarray(batch.adj_edges >= 0), adj, 0.0))}
 
 
 def _nearest_in_boxes(points: jax.Array, boxes: jax.Array, box_mask: jax.Array) -> jax.Array:
-    """points (..., Q, 3), boxes (..., K, 12), box_mask (..., K) -> (..., Q) distance²
+    """points (B, S, Q, 3), boxes (B, S, K, 12), box_mask (B, S, K) -> (B, S, Q) distance²
     to the nearest sample of any unmasked box.
 
     The nearest box of each point is found without gradient by a running minimum over the
@@ -149,34 +114,18 @@ def _nearest_in_boxes(points: jax.Array, boxes: jax.Array, box_mask: jax.Array) 
     """
     best = jnp.full(points.shape[:-1], _FAR, points.dtype)
     pick = jnp.zeros(points.shape[:-1], jnp.int32)
-    for k in range(boxes.shape[-2]):
-        d = nearest_sample_distance(points, boxes[..., k, :])
-        closer = box_mask[..., k:k + 1] & (d < best)
+    for k in range(boxes.shape[2]):
+        d = nearest_sample_distance(points, boxes[:, :, k])
+        closer = box_mask[:, :, k:k + 1] & (d < best)
         best, pick = jnp.where(closer, d, best), jnp.where(closer, k, pick)
-    chosen = jnp.einsum("...qk,...kc->...qc", jax.nn.one_hot(pick, boxes.shape[-2], dtype=boxes.dtype), boxes)
+    chosen = jnp.einsum("bsqk,bskc->bsqc", jax.nn.one_hot(pick, boxes.shape[2], dtype=boxes.dtype), boxes)
     return nearest_sample_squared(points[..., None, :], chosen)[..., 0]
 
 
-def _pooled_chamfer(boxes_a: jax.Array, boxes_b: jax.Array, mask_a: jax.Array, mask_b: jax.Array) -> jax.Array:
-    """Mean two-way chamfer of the pooled samples of two box sets: (..., K, 12) boxes and
-    (..., K) masks each → (...)."""
-    lead, k = mask_a.shape[:-1], mask_a.shape[-1]
-    pts_a = box_points(boxes_a).reshape(lead + (-1, 3))  # (..., K * P, 3)
-    pts_b = box_points(boxes_b).reshape(lead + (-1, 3))
-    n_pts = pts_a.shape[-2] // k
-    pt_mask_a, pt_mask_b = jnp.repeat(mask_a, n_pts, axis=-1), jnp.repeat(mask_b, n_pts, axis=-1)
-    to_b = _nearest_in_boxes(pts_a, boxes_b, mask_b)
-    to_a = _nearest_in_boxes(pts_b, boxes_a, mask_a)
-    mean_a = sum_last(jnp.where(pt_mask_a, to_b, 0.0)) / jnp.maximum(jnp.sum(pt_mask_a, -1), 1)
-    mean_b = sum_last(jnp.where(pt_mask_b, to_a, 0.0)) / jnp.maximum(jnp.sum(pt_mask_b, -1), 1)
-    return mean_a + mean_b
-
-
-def subtree_symmetry(tf: TeacherForced, batch: TreeBatch, maps: jax.Array, capacity: float = 1.0) -> jax.Array:
+def subtree_symmetry(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> jax.Array:
     """StructureNet's subtree symmetry term, per shape (B,): between two symmetric inner
     siblings, all proper descendants of a, mapped by the siblings' symmetry, against those of
-    b: the mean two-way chamfer of the pooled samples times (s_a + s_b) / 2. The sibling pairs
-    are packed into ``capacity`` of their slots (``slot_values``).
+    b: the mean two-way chamfer of the pooled samples times (s_a + s_b) / 2.
     """
     boxes = structure.with_dump_row(tf.node_box)
     boxes_a = structure.gather_nodes(boxes, batch.sub_nodes_a)  # (B, S, K, 12)
@@ -184,20 +133,30 @@ def subtree_symmetry(tf: TeacherForced, batch: TreeBatch, maps: jax.Array, capac
     mask_a, mask_b = jnp.asarray(batch.sub_nodes_a >= 0), jnp.asarray(batch.sub_nodes_b >= 0)
     term_map = jnp.take_along_axis(maps, jnp.maximum(batch.sub_edge, 0)[..., None, None], axis=1)
     boxes_a = map_box(term_map[:, :, None], boxes_a)
-    chamfer = slot_values(_pooled_chamfer, jnp.asarray(batch.sub_exists), (boxes_a, boxes_b, mask_a, mask_b),
-                          0.0, capacity)
-    return _sum_shape(chamfer * jnp.asarray(batch.sub_weight, jnp.float32))
+
+    b, s, k = mask_a.shape
+    pts_a = box_points(boxes_a).reshape(b, s, -1, 3)  # (B, S, K * P, 3)
+    pts_b = box_points(boxes_b).reshape(b, s, -1, 3)
+    n_pts = pts_a.shape[2] // k
+    pt_mask_a, pt_mask_b = jnp.repeat(mask_a, n_pts, axis=-1), jnp.repeat(mask_b, n_pts, axis=-1)
+    to_b = _nearest_in_boxes(pts_a, boxes_b, mask_b)
+    to_a = _nearest_in_boxes(pts_b, boxes_a, mask_a)
+
+    mean_a = sum_last(jnp.where(pt_mask_a, to_b, 0.0)) / jnp.maximum(jnp.sum(pt_mask_a, -1), 1)
+    mean_b = sum_last(jnp.where(pt_mask_b, to_a, 0.0)) / jnp.maximum(jnp.sum(pt_mask_b, -1), 1)
+    sym = (mean_a + mean_b) * jnp.asarray(batch.sub_weight, jnp.float32)
+    return _sum_shape(jnp.where(jnp.asarray(batch.sub_exists), sym, 0.0))
 
 
-def subtree_adjacency(tf: TeacherForced, batch: TreeBatch, capacity: float = 1.0) -> jax.Array:
+def subtree_adjacency(tf: TeacherForced, batch: TreeBatch) -> jax.Array:
     """StructureNet's subtree adjacency term, per shape (B,): between two adjacent siblings
     one of which is inner, twice the closest pair of samples of their subtrees' leaves (a
-    minimum over the term's leaf pairs, packed into ``capacity`` of their slots: ``slot_values``).
+    minimum over the term's leaf pairs).
     """
     boxes = structure.with_dump_row(tf.node_box)
     box_a = structure.gather_nodes(boxes, batch.adj_pair_a)  # (B, P, 12)
     box_b = structure.gather_nodes(boxes, batch.adj_pair_b)
-    closest = slot_values(_closest_pair, jnp.asarray(batch.adj_pair_a >= 0), (box_a, box_b), _FAR, capacity)  # (B, P)
+    closest = jnp.min(nearest_sample_squared(box_points(box_a), box_b), axis=-1)  # (B, P)
     exists = jnp.asarray(batch.adj_exists)
     in_term = jnp.asarray(batch.adj_pair_term)[..., None] == jnp.arange(exists.shape[1])  # (B, P, A)
     per_term = jnp.min(jnp.where(in_term, closest[..., None], _FAR), axis=1)  # (B, A)
@@ -238,9 +197,8 @@ def reconstruction_losses(tf: TeacherForced, batch: TreeBatch, config: ModelConf
     out["box"] = out["box"] + graph.pop("unused_box")
     out.update(graph)
     box_a, box_b, maps = edge_maps(tf, batch)
-    capacity = config.loss_slot_capacity
-    sibling = sibling_losses(batch, box_a, box_b, maps, capacity)
-    out["sym"] = sibling["sym"] + subtree_symmetry(tf, batch, maps, capacity)
-    out["adj"] = sibling["adj"] + subtree_adjacency(tf, batch, capacity)
+    sibling = sibling_losses(batch, box_a, box_b, maps)
+    out["sym"] = sibling["sym"] + subtree_symmetry(tf, batch, maps)
+    out["adj"] = sibling["adj"] + subtree_adjacency(tf, batch)
     return out
 

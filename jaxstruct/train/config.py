@@ -439,7 +439,6 @@ def validate_config(config: RunConfig, source: str) -> None:
         (config.model.encoder_init in INIT_SCHEMES, "model.encoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),
         (config.model.decoder_init in INIT_SCHEMES, "model.decoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),
         (config.model.kl_free_nats >= 0, "model.kl_free_nats", "must be non-negative"),
-        (0 < config.model.loss_slot_capacity <= 1, "model.loss_slot_capacity", "must be in (0, 1]"),
         (config.model.posterior_logvar_init is None
          or (isinstance(config.model.posterior_logvar_init, (int, float))
              and -20 <= config.model.posterior_logvar_init <= 5),
