@@ -248,16 +248,21 @@ def _subset(leaves: LeafBoxes, rows: jax.Array) -> LeafBoxes:
 
 # ----------------------------------------------------------------------------- host
 
+def _scored_shapes(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The scored rows (S,) of padded leaf boxes (R, P, 12) and each one's real leaves, (P_i, 12) float64."""
+    rows = np.flatnonzero(scored)
+    return rows, [np.asarray(boxes[i][mask[i]], np.float64) for i in rows]
+
+
 def host_contact_structures(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray, max_vertices: int,
                             contact: ContactConfig = ContactConfig()) -> tuple[ContactStructure, np.ndarray]:
     """Interfaces of each scored shape (numpy in, numpy out): boxes (R, P, 12), mask (R, P),
     scored (R,) → (ContactStructure with a leading R axis, fits (R,) bool). A shape with more
     than ``max_vertices`` interface vertices does not fit and gets the empty structure."""
     r, p = mask.shape
-    scored_rows = np.flatnonzero(scored)
+    scored_rows, shapes = _scored_shapes(boxes, mask, scored)
     found: list = [None] * r
-    for i, f in zip(scored_rows, compute_interfaces_batch([np.asarray(boxes[i][mask[i]], np.float64)
-                                                          for i in scored_rows], contact)):
+    for i, f in zip(scored_rows, compute_interfaces_batch(shapes, contact)):
         found[i] = f if len(f.vert_iface) <= max_vertices else None
     return pad_structures(found, p, max_vertices), np.array([f is not None for f in found], bool)
 
@@ -283,9 +288,8 @@ def host_bridges(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray,
     """Each scored shape's hovering clusters and their closest gaps (numpy in, numpy out):
     boxes (R, P, 12), mask (R, P), scored (R,) → (BridgeSlots with a leading R axis, hovering (R,))."""
     r, p = mask.shape
-    scored_rows = np.flatnonzero(scored)
-    found = dict(zip(scored_rows, hovering_bridges_batch([np.asarray(boxes[i][mask[i]], np.float64)
-                                                          for i in scored_rows], verdict)))
+    scored_rows, shapes = _scored_shapes(boxes, mask, scored)
+    found = dict(zip(scored_rows, hovering_bridges_batch(shapes, verdict)))
     empty = _no_bridges(p)
     rows = [pad_bridges(found[i], int(mask[i].sum()), p) if i in found else empty for i in range(r)]
     slots = BridgeSlots(*(np.stack(field) for field in zip(*rows)))
@@ -296,8 +300,8 @@ def host_hovering(boxes: np.ndarray, mask: np.ndarray, scored: np.ndarray, verdi
     """Whether each scored shape has a hovering part (``host_bridges``'s ``hovering`` without its
     gap search): boxes (R, P, 12), mask (R, P), scored (R,) → (R,) bool, False where not scored."""
     hovering = np.zeros(len(mask), bool)
-    scored_rows = np.flatnonzero(scored)
-    hovering[scored_rows] = hovering_batch([np.asarray(boxes[i][mask[i]], np.float64) for i in scored_rows], verdict)
+    scored_rows, shapes = _scored_shapes(boxes, mask, scored)
+    hovering[scored_rows] = hovering_batch(shapes, verdict)
     return hovering
 
 
