@@ -19,7 +19,7 @@ from jaxstruct.model.decoder import match_children
 from jaxstruct.model.vae import ModelConfig, decode, decoded_to_trees, encode, init_params, loss_fn, reconstruct
 from jaxstruct.eval.posterior import posterior_statistics, structure_signature
 from jaxstruct.shape import Edge, Node, count_nodes, iter_leaves, iter_nodes, make_box, make_leaf, make_node
-from jaxstruct.train.step import init_train_state, make_eval_step, make_optimizer, make_train_step
+from jaxstruct.train.step import init_train_state, make_optimizer, make_train_step
 
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 
@@ -152,8 +152,17 @@ def params(config):
 
 
 @pytest.fixture(scope="module")
-def eval_step(config):
-    return make_eval_step(config)
+def scaled_loss(config):
+    """``loss_fn``'s metrics with the KL warm-up factor traced, ``scaled_loss(params, batch, key,
+    kl_scale)``: one compiled program for the tests of the loss terms and of the factor."""
+    jitted = jax.jit(loss_fn, static_argnums=(3, 4))
+    return lambda params, batch, key, kl_scale=1.0: jitted(params, batch, key, config, None, kl_scale)[1]
+
+
+@pytest.fixture(scope="module")
+def eval_step(scaled_loss):
+    """What ``make_eval_step`` computes (the loss terms at full KL weight), from that program."""
+    return lambda params, batch, key: scaled_loss(params, batch, key, 1.0)
 
 
 @pytest.fixture(scope="module")
@@ -350,20 +359,22 @@ def test_decoder_edge_list_matches_dense_message_passing(per_graph):
             keep[b, np.argsort(-score[b], kind="stable")[:per_graph * 3]] = True
         keep = jnp.asarray(keep.reshape(logits.shape))
 
-    def loss(fn):
-        return lambda params: sum(jnp.sum(jnp.sin(x)) for x in fn(params))
-
     def flat(params):
         out = dec.decode_children(params, latent, valid, config)
-        return tuple(x.reshape((6,) + x.shape[2:]) for x in out[:4])
+        return tuple(x.reshape((6,) + x.shape[2:]) for x in out[:4]), out.edges_over_budget
 
+    def dense(params):
+        return tuple(_dense_child_decoder(params, flat_latent, flat_valid, config, keep)), None
+
+    def outputs_and_gradient(fn):  # one compiled program each: the outputs and a test loss's gradient
+        loss = lambda params: sum(jnp.sum(jnp.sin(x)) for x in fn(params)[0])  # noqa: E731
+        return jax.jit(lambda params: (fn(params), jax.grad(loss)(params)))(params)
+
+    ((out_flat, over_budget), g_flat), ((out_dense, _), g_dense) = (outputs_and_gradient(f) for f in (flat, dense))
     # the budget binds in both shapes exactly when it is small, and the slots say so
-    over_budget = dec.decode_children(params, latent, valid, config).edges_over_budget
     np.testing.assert_array_equal(over_budget, [per_graph < 400] * 2)
-    dense = lambda params: _dense_child_decoder(params, flat_latent, flat_valid, config, keep)  # noqa: E731
-    for a, b in zip(jax.jit(flat)(params), jax.jit(dense)(params)):
+    for a, b in zip(out_flat, out_dense):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
-    g_flat, g_dense = (jax.jit(jax.grad(loss(f)))(params) for f in (flat, dense))
     for a, b in zip(jax.tree.leaves(g_flat), jax.tree.leaves(g_dense)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
 
@@ -629,13 +640,12 @@ def test_sampling_and_reconstruction_give_valid_hierarchies(trained, config, bat
         assert count_nodes(tree) <= config.decode_max_nodes
 
 
-def test_kl_scale_weights_only_the_kl_in_the_minimised_total(params, batch, config):
+def test_kl_scale_weights_only_the_kl_in_the_minimised_total(params, batch, scaled_loss):
     """The warm-up factor multiplies β·KL in ``total`` and nothing else; ``kldiv`` is reported at
     full weight."""
-    loss = jax.jit(loss_fn, static_argnums=(3, 4))
     key = jax.random.key(3)
-    full = {k: float(v) for k, v in loss(params, batch, key, config, None, 1.0)[1].items()}
-    quarter = {k: float(v) for k, v in loss(params, batch, key, config, None, 0.25)[1].items()}
+    full = {k: float(v) for k, v in scaled_loss(params, batch, key, 1.0).items()}
+    quarter = {k: float(v) for k, v in scaled_loss(params, batch, key, 0.25).items()}
     assert full["kldiv"] > 0
     assert quarter["recon"] == pytest.approx(full["recon"], rel=1e-6)
     assert quarter["kldiv"] == pytest.approx(full["kldiv"], rel=1e-6)

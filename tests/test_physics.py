@@ -388,28 +388,32 @@ def _batch_test_shapes(chair_boxes):
     return stack_padded(shapes, [compute_interfaces(b, CONFIG.contact) for b in shapes], bucket_for(8, 64))
 
 
+@pytest.fixture(scope="module")
+def shapes_solved_alone(chair_boxes):
+    """``(boxes, structure, physics, gradient of the summed MOI)`` of the batch test's shapes,
+    each solved alone: the reference of both starts of the batched solve."""
+    boxes, structure = _batch_test_shapes(chair_boxes)
+    alone = jax.vmap(lambda b, s: shape_physics(b, s, CONFIG))
+    gradient = jax.grad(lambda x: jnp.sum(alone(x, structure).moi))(boxes)
+    return boxes, structure, alone(boxes, structure), gradient
+
+
 @pytest.mark.parametrize("start", ["smoothing", "interior_point"])
-def test_batched_solve_gives_every_shape_its_own_solution_and_gradient(chair_boxes, start):
+def test_batched_solve_gives_every_shape_its_own_solution_and_gradient(shapes_solved_alone, start):
     """solve_dual_batch's passes (here 2 Newton steps for all, then 3 more for one straggler at
     a time), from either start, reach the same MOI and gradient as solving each shape alone."""
     from jaxstruct.physics.moi import batch_physics
     from jaxstruct.physics.solver import BatchSchedule
 
-    boxes, structure = _batch_test_shapes(chair_boxes)
+    boxes, structure, ref, g_ref = shapes_solved_alone
     schedule = BatchSchedule(first_steps=2, straggler_rows=1, more_steps=3, start=start)
-
-    def moi_sum(fn):
-        return lambda x: jnp.sum(fn(x).moi)
-
-    alone = jax.vmap(lambda b, s: shape_physics(b, s, CONFIG))
     batched = lambda b: batch_physics(b, structure, CONFIG, schedule)  # noqa: E731
-    ref, out = alone(boxes, structure), batched(boxes)
+    out = batched(boxes)
     assert np.all(np.asarray(out.status) == 0) and np.all(np.asarray(ref.status) == 0)
     assert int(np.asarray(ref.num_steps).max()) > 5  # the passes were needed
     np.testing.assert_allclose(out.moi, ref.moi, rtol=1e-9, atol=1e-15)
     assert float(np.max(out.moi)) > 1e-5
-    g_ref = jax.grad(moi_sum(lambda b: alone(b, structure)))(boxes)
-    g_out = jax.grad(moi_sum(batched))(boxes)
+    g_out = jax.grad(lambda b: jnp.sum(batched(b).moi))(boxes)
     # both stop within the solver's tolerance, by different paths: gradients agree to 1e-6 of their scale
     np.testing.assert_allclose(g_out, g_ref, rtol=1e-6, atol=1e-6 * float(jnp.abs(g_ref).max()))
 

@@ -130,7 +130,8 @@ def test_physics_gradient_into_the_network_matches_central_differences(config, b
     assert grad_norm > 1.0
     # the physics trains the decoder only: z is held (``through_encoder`` off)
     assert all(float(jnp.max(jnp.abs(g))) == 0.0 for g in jax.tree.leaves(grads["encoder"]))
-    f = jax.jit(lambda p: _physics_of(config, batch)(p)[0])
+    # the value of the compiled value-and-gradient: a second, forward-only program would cost a compile
+    f = lambda p: physics_value_and_grad(p)[0][0]  # noqa: E731
     rng = np.random.default_rng(0)
     direction = jax.tree.map(lambda x: jnp.asarray(rng.standard_normal(x.shape), x.dtype), params)
     along = sum(float(jnp.sum(g * d)) for g, d in zip(jax.tree.leaves(grads), jax.tree.leaves(direction)))

@@ -91,6 +91,17 @@ def test_partnet_and_smoke_configs_load():
             sn.train.kl_warmup_steps, sn.sample.prior, sn.train.lr) == ("torch", "torch", None, 0, "standard", 1e-3)
 
 
+def test_our_default_data_config_is_the_default_with_the_runs_overrides():
+    """configs/synthetic_chair_ours.yaml: the embedded default with exactly the overrides of the
+    README's feature-128 run on the default data (``runs/default_ours_f128``)."""
+    ours = load_config(os.path.join(CONFIGS, "synthetic_chair_ours.yaml"))
+    as_run = load_config(os.path.join(CONFIGS, "synthetic_chair.yaml"), [
+        "model.feature_size=128", "model.hidden_size=128", "model.encoder_init=he", "model.decoder_init=he",
+        "model.posterior_logvar_init=-6", "train.kl_warmup_steps=500", "train.lr=2e-3", "sample.prior=fitted"])
+    assert ours == as_run and ours != default_config()
+    assert (ours.data, ours.train.epochs) == (default_config().data, 30)
+
+
 # the README's StructureNet-settings run of the quick chairs
 QUICK_STRUCTURENET_OVERRIDES = ["model.encoder_init=torch", "model.decoder_init=torch",
                                 "model.posterior_logvar_init=null", "train.kl_warmup_steps=0", "train.lr=1e-3",
