@@ -1,8 +1,10 @@
 # Ours on the embedded default data: configs/synthetic_chair.yaml's 4000 procedural chairs and
 # 30 epochs, with the quick chairs' five settings (He init, sigma_0 = 0.05, a 500-step KL warm-up,
-# lr 2e-3, the fitted sampling prior) at their feature 128. At StructureNet's 256 the same
-# settings collapse on these chairs; at 128 they reconstruct as well as StructureNet's settings
-# with more diverse samples (README, "Our settings on the default data collapse").
+# lr 2e-3, the fitted sampling prior) at their feature 128, and free bits (1 nat a latent
+# dimension). At StructureNet's 256 the five settings collapse on these chairs; at 128 they
+# reconstruct as well as StructureNet's settings with more diverse samples, and free bits make
+# the posterior informative from the start: coverage 0.205 against 0.080, leaves a sample level
+# with the test chairs' (README, "Our settings on the default data collapse").
 extends: synthetic_chair
 
 model:
@@ -11,6 +13,7 @@ model:
   posterior_logvar_init: -6.0
   feature_size: 128
   hidden_size: 128
+  kl_free_nats: 1.0
 
 train:
   lr: 2.0e-3

@@ -93,11 +93,12 @@ def test_partnet_and_smoke_configs_load():
 
 def test_our_default_data_config_is_the_default_with_the_runs_overrides():
     """configs/synthetic_chair_ours.yaml: the embedded default with exactly the overrides of the
-    README's feature-128 run on the default data (``runs/default_ours_f128``)."""
+    README's feature-128 free-bits run on the default data (``runs/default_ours_f128_fb1``)."""
     ours = load_config(os.path.join(CONFIGS, "synthetic_chair_ours.yaml"))
     as_run = load_config(os.path.join(CONFIGS, "synthetic_chair.yaml"), [
         "model.feature_size=128", "model.hidden_size=128", "model.encoder_init=he", "model.decoder_init=he",
-        "model.posterior_logvar_init=-6", "train.kl_warmup_steps=500", "train.lr=2e-3", "sample.prior=fitted"])
+        "model.posterior_logvar_init=-6", "model.kl_free_nats=1.0", "train.kl_warmup_steps=500", "train.lr=2e-3",
+        "sample.prior=fitted"])
     assert ours == as_run and ours != default_config()
     assert (ours.data, ours.train.epochs) == (default_config().data, 30)
 
