@@ -245,8 +245,11 @@ def reconstruction_losses(tf: TeacherForced, batch: TreeBatch, config: ModelConf
     out = node_losses(tf, batch, box_term=False)
     graph = graph_losses(tf, batch, adjacency, config)
     box_a, box_b, maps = edge_maps(tf, batch)
-    chamfers = evaluate([node_box_term(tf, batch), sibling_term(batch, box_a, box_b, maps),
-                         subtree_adjacency_term(tf, batch)])
+    chamfers = evaluate([node_box_term(tf, batch), sibling_term(batch, box_a, box_b, maps)])
+    # in a call of its own: with the others, the tests' tiny training step compiled with XLA's
+    # optimisations off (jax_disable_most_optimizations) returned a non-finite gradient of this
+    # term, where the same program optimised, and run op by op, is finite (measured, stop 34)
+    chamfers.update(evaluate([subtree_adjacency_term(tf, batch)]))
     out["box"] = chamfers["box"] + graph.pop("unused_box")
     out.update(graph)
     out["sym"] = chamfers["sym"] + subtree_symmetry(tf, batch, maps)
