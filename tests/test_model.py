@@ -24,7 +24,10 @@ from jaxstruct.train.step import init_train_state, make_optimizer, make_train_st
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 
 _encode = jax.jit(encode, static_argnums=2)
-N_OVERFIT_STEPS = 1000  # measured: the closest two posteriors 0.57 nats apart at step 750, 12.4 at 1000
+# The step at which the three posteriors part moves with the last bits of the float32 loss sums
+# (measured, this seed: 12.4 nats at step 1000 before the losses' chamfers were evaluated in one
+# call, 0.20 at 1000 and 5.55 at 1250 after; 12.9 at 1500): 1250 leaves a margin.
+N_OVERFIT_STEPS = 1250
 
 
 # ----------------------------------------------------------------------------- shapes
@@ -167,7 +170,7 @@ def eval_step(scaled_loss):
 
 @pytest.fixture(scope="module")
 def trained(config, batch):
-    """The VAE trained 1000 steps on the three shapes (lr 2e-3, a 250-step KL warm-up), the
+    """The VAE trained ``N_OVERFIT_STEPS`` steps on the three shapes (lr 2e-3, a 250-step KL warm-up), the
     children matched to slots on box and existence (``match_existence``): one training for the
     overfit, posterior-collapse, NaN-guard and sampling tests."""
     probe = lambda params, b, fwd, key, inputs: (0.0 * jnp.mean(fwd.decoded.node_box), {"probe": jnp.mean(fwd.decoded.node_box)})  # noqa: E731
@@ -280,6 +283,20 @@ def test_nearest_sample_matches_brute_force():
     fast, brute, grad_fast, grad_brute = _nearest_both_ways(points, b)
     np.testing.assert_allclose(fast, brute, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(grad_fast, grad_brute, rtol=1e-3, atol=1e-3)
+
+
+def test_min_along_is_the_minimum_with_its_gradient_on_the_first_one():
+    """The adjacency and anchor terms' minimum: jnp.min's value, and the gradient of torch.min(x,
+    dim) (all on the first of tied minima, where jnp.min splits it among them)."""
+    x = jnp.asarray([[3.0, 1.0, 1.0, 2.0], [0.5, 4.0, -2.0, -2.0]])
+    np.testing.assert_array_equal(boxes.min_along(x, -1), [1.0, -2.0])
+    np.testing.assert_array_equal(boxes.min_along(x, 0), [0.5, 1.0, -2.0, -2.0])
+    weights = jnp.asarray([1.0, 10.0])
+    grad = jax.grad(lambda v: jnp.sum(weights * boxes.min_along(v, -1)))(x)
+    np.testing.assert_array_equal(grad, [[0, 1, 0, 0], [0, 0, 10, 0]])
+    np.testing.assert_array_equal(jax.grad(lambda v: jnp.sum(jnp.min(v, -1)))(x)[0], [0, 0.5, 0.5, 0])
+    grad0 = jax.grad(lambda v: jnp.sum(boxes.min_along(v, 0)))(x)
+    np.testing.assert_array_equal(grad0, [[0, 1, 0, 0], [1, 0, 1, 1]])
 
 
 def test_surface_mean_is_the_area_weighted_mean():
@@ -580,8 +597,8 @@ def test_overfit_drives_reconstruction_down(trained):
 @pytest.mark.slow
 def test_overfit_shapes_reconstruct_to_distinct_trees(trained, config, batch, trees):
     """The decoder must read the code, and fit what it reads: the three chairs' posterior means
-    decode to three trees with the data's leaf counts (6 / 7 / 11; measured at step 750: 7 / 7 /
-    10, two trees). With PyTorch's init the three codes are nearly collinear (|mu| ratios 1.00 /
+    decode to three trees with the data's leaf counts (6 / 7 / 11; measured at steps 750 and 1000: 7 / 7 /
+    11, two trees; at 1250 and 1500 these three). With PyTorch's init the three codes are nearly collinear (|mu| ratios 1.00 /
     1.08 / 1.04) and all decode to one 7-leaf tree. With StructureNet's box-only matching
     (``match_existence`` off; an autoencoder) the trees differ but their leaf counts wander from one
     checkpoint to the next (every 250 steps from 1500 to 3000: 8/8/9, 5/7/4, 11/3/12, 5/8/10,
@@ -602,7 +619,8 @@ def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes(tr
     mu_d > 0.01, was misleading here: 0 to 13 of them come and go between checkpoints of runs
     whose posteriors overlap to 0.01-0.07 nats.
 
-    Measured: the closest two posteriors 0.06 nats apart at step 500, 0.57 at 750, 12.4 at 1000;
+    Measured: the closest two posteriors 0.20 nats apart at step 500, 0.18 at 750, 0.20 at 1000,
+    5.55 at 1250, 12.9 at 1500 (``N_OVERFIT_STEPS``);
     with StructureNet's box-only matching 0.001 nats and two trees at 1000 steps, 0.009 nats and
     one tree at 500 (this test was a strict xfail on it)."""
     state, _, _ = trained

@@ -112,6 +112,18 @@ def sum_last(x: jax.Array) -> jax.Array:
     return x @ jnp.ones(x.shape[-1:], x.dtype)
 
 
+def min_along(x: jax.Array, axis: int) -> jax.Array:
+    """``jnp.min(x, axis)`` with its gradient on the first minimum only (as ``torch.min(x, dim)``).
+
+    ``jnp.min``'s gradient divides by the number of entries equal to the minimum, and XLA may
+    compute the minimum and that comparison from copies of x that round differently: a count of
+    0 makes the gradient 0/0 (measured: the training step compiled with XLA's optimisations off
+    had NaN at the adjacent siblings' boxes once the losses' chamfers were in one call).
+    """
+    first = jnp.argmin(x, axis=axis, keepdims=True)
+    return jnp.squeeze(jnp.take_along_axis(x, first, axis=axis), axis)
+
+
 def mean_last(x: jax.Array) -> jax.Array:
     """``mean(x, -1)`` as ``x @ (ones / n)``."""
     return x @ jnp.full(x.shape[-1:], 1.0 / x.shape[-1], x.dtype)
@@ -212,9 +224,13 @@ def map_box(affine: jax.Array, box: jax.Array) -> jax.Array:
 
 def box_distance(pred: jax.Array, gt: jax.Array) -> jax.Array:
     """StructureNet's box loss: area-weighted two-way chamfer of box samples, halved. (...)."""
-    to_pred = nearest_sample_squared(box_points(gt), pred)
-    to_gt = nearest_sample_squared(box_points(pred), gt)
-    return (surface_mean(to_pred, gt[..., 3:6]) + surface_mean(to_gt, pred[..., 3:6])) / 2
+    return chamfer_mean(sample_chamfer(gt, pred), sample_chamfer(pred, gt), gt, pred) / 2
+
+
+def chamfer_mean(a_to_b: jax.Array, b_to_a: jax.Array, box_a: jax.Array, box_b: jax.Array) -> jax.Array:
+    """The two-way chamfer (...) from its halves (..., 150): each half's area-weighted mean
+    over the samples it starts from (those of box a, those of box b), summed."""
+    return surface_mean(a_to_b, box_a[..., 3:6]) + surface_mean(b_to_a, box_b[..., 3:6])
 
 
 def box_distance_value(pred: jax.Array, gt: jax.Array) -> jax.Array:
@@ -222,15 +238,54 @@ def box_distance_value(pred: jax.Array, gt: jax.Array) -> jax.Array:
     pred, gt = jax.lax.stop_gradient(pred), jax.lax.stop_gradient(gt)
     to_pred = nearest_sample_distance(box_points(gt), pred)
     to_gt = nearest_sample_distance(box_points(pred), gt)
-    return (surface_mean(to_pred, gt[..., 3:6]) + surface_mean(to_gt, pred[..., 3:6])) / 2
+    return chamfer_mean(to_pred, to_gt, gt, pred) / 2
 
 
 def mapped_chamfer(affine: jax.Array, box_a: jax.Array, box_b: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Chamfer halves between box a mapped by ``affine`` and box b: (..., 150) each,
     distance² from each mapped sample of a to b's samples and from each sample of b back."""
-    to_b = nearest_sample_squared(apply_map(affine, box_points(box_a)), box_b)
-    to_a = nearest_sample_squared(box_points(box_b), map_box(affine, box_a))
-    return to_b, to_a
+    return tuple(sample_chamfer(*pair) for pair in mapped_chamfer_pairs(affine, box_a, box_b))
+
+
+def mapped_chamfer_pairs(affine: jax.Array, box_a: jax.Array, box_b: jax.Array) -> list[tuple]:
+    """``mapped_chamfer``'s two halves as ``sample_chamfers`` pairs."""
+    return [(box_a, box_b, affine), (box_b, map_box(affine, box_a))]
+
+
+def sample_chamfer(src: jax.Array, dst: jax.Array, affine: jax.Array | None = None) -> jax.Array:
+    """One half of a chamfer between two boxes (..., 12): the distance² (..., 150) from each
+    sample of ``src`` (mapped by ``affine`` (..., 3, 4), if given) to the nearest sample of ``dst``."""
+    points = box_points(src)
+    return nearest_sample_squared(points if affine is None else apply_map(affine, points), dst)
+
+
+def sample_chamfers(pairs: list[tuple]) -> list[jax.Array]:
+    """``[sample_chamfer(*pair) for pair in pairs]``, evaluated as one ``sample_chamfer``.
+
+    Each pair is ``(src, dst)`` or ``(src, dst, affine)``, with any leading shape (B, ...)
+    that starts with the batch axis B (kept first, so a batch sharded over devices stays so).
+    Why one call: XLA inlines a copy of the nearest-sample code and its backward pass at every
+    call site, and compilation time grows with the program; the losses' six halves in one
+    call make the training step's program about a fifth smaller (README, "make test").
+    """
+    if len(pairs) == 1:
+        return [sample_chamfer(*pairs[0])]
+    batch = pairs[0][0].shape[0]
+
+    def rows(x, tail):
+        return x.reshape((batch, -1) + tail)
+
+    def affine_of(pair):
+        if len(pair) == 3:
+            return pair[2]
+        return jnp.broadcast_to(jnp.asarray(IDENTITY_MAP, pair[0].dtype), pair[0].shape[:-1] + (3, 4))
+
+    src = jnp.concatenate([rows(p[0], (12,)) for p in pairs], axis=1)
+    dst = jnp.concatenate([rows(jnp.broadcast_to(p[1], p[0].shape), (12,)) for p in pairs], axis=1)
+    affine = jnp.concatenate([rows(affine_of(p), (3, 4)) for p in pairs], axis=1)
+    distances = sample_chamfer(src, dst, affine)  # (B, sum of the pairs' rows, 150)
+    ends = np.cumsum([int(np.prod(p[0].shape[1:-1], dtype=int)) for p in pairs])[:-1]
+    return [d.reshape(p[0].shape[:-1] + d.shape[-1:]) for d, p in zip(jnp.split(distances, ends, axis=1), pairs)]
 
 
 def anchor_distance(pred: jax.Array, gt: jax.Array) -> jax.Array:
@@ -242,7 +297,7 @@ def anchor_distance(pred: jax.Array, gt: jax.Array) -> jax.Array:
     a_gt = rotate_points(box_rotations_jax(gt), anchors)
     a_pred = rotate_points(box_rotations_jax(pred), anchors)
     d = squared_distances(a_gt, a_pred)
-    return (jnp.mean(jnp.min(d, -1), -1) + jnp.mean(jnp.min(d, -2), -1)) / 2
+    return (jnp.mean(min_along(d, -1), -1) + jnp.mean(min_along(d, -2), -1)) / 2
 
 
 def apply_map(affine: jax.Array, points: jax.Array) -> jax.Array:

@@ -8,15 +8,17 @@ space: ``TeacherForced.node_box[b, i]`` is the prediction for ground-truth node 
 
 from __future__ import annotations
 
+from typing import Callable, NamedTuple
+
 import jax
 import jax.numpy as jnp
 import optax
 
 from jaxstruct.data.batch import TreeBatch
 from jaxstruct.model import structure
-from jaxstruct.model.boxes import (anchor_distance, box_distance, box_points, map_box, mapped_chamfer,
-                                   nearest_sample_distance, nearest_sample_squared, sum_last,
-                                   surface_mean, symmetry_map)
+from jaxstruct.model.boxes import (anchor_distance, box_points, chamfer_mean, map_box, mapped_chamfer_pairs, min_along,
+                                   nearest_sample_distance, nearest_sample_squared, sample_chamfers, sum_last,
+                                   symmetry_map)
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import TeacherForced
 
@@ -28,13 +30,45 @@ def _sum_shape(x: jax.Array) -> jax.Array:
     return jnp.sum(x.reshape(x.shape[0], -1), axis=1)
 
 
-def node_losses(tf: TeacherForced, batch: TreeBatch) -> dict[str, jax.Array]:
-    """Box, anchor and leaf losses of every ground-truth node (root included)."""
+class ChamferTerm(NamedTuple):
+    """A loss term made of chamfer halves between box pairs: the pairs (``sample_chamfers``'
+    ``(src, dst[, affine])``, leading shape (B, ...)) and the function from their distances
+    (one (B, ..., 150) array a pair, in order) to the term's per-shape values {name: (B,)}.
+    ``reconstruction_losses`` evaluates every term's pairs in one call."""
+    pairs: list
+    reduce: Callable[[list], dict]
+
+
+def evaluate(terms: list[ChamferTerm]) -> dict[str, jax.Array]:
+    """The terms' values, their pairs' distances evaluated together (``sample_chamfers``)."""
+    distances = sample_chamfers([pair for term in terms for pair in term.pairs])
+    out, start = {}, 0
+    for term in terms:
+        out.update(term.reduce(distances[start:start + len(term.pairs)]))
+        start += len(term.pairs)
+    return out
+
+
+def node_box_term(tf: TeacherForced, batch: TreeBatch) -> ChamferTerm:
+    """``box``: StructureNet's box loss (``boxes.box_distance``) of every ground-truth node."""
+    gt = jnp.asarray(batch.node_box, jnp.float32)
+    mask = jnp.asarray(batch.node_exists)
+
+    def reduce(distances):
+        to_pred, to_gt = distances
+        return {"box": _sum_shape(jnp.where(mask, chamfer_mean(to_pred, to_gt, gt, tf.node_box) / 2, 0.0))}
+
+    return ChamferTerm([(gt, tf.node_box), (tf.node_box, gt)], reduce)
+
+
+def node_losses(tf: TeacherForced, batch: TreeBatch, box_term: bool = True) -> dict[str, jax.Array]:
+    """Box, anchor and leaf losses of every ground-truth node (root included); without the box
+    loss when ``box_term`` is False (``reconstruction_losses`` evaluates it with the others)."""
     gt = jnp.asarray(batch.node_box, jnp.float32)
     mask = jnp.asarray(batch.node_exists)
     leaf = optax.sigmoid_binary_cross_entropy(tf.node_leaf_logit, jnp.asarray(batch.node_is_leaf, jnp.float32))
-    return {"box": _sum_shape(jnp.where(mask, box_distance(tf.node_box, gt), 0.0)),
-            "anchor": _sum_shape(jnp.where(mask, anchor_distance(tf.node_box, gt), 0.0)),
+    out = evaluate([node_box_term(tf, batch)]) if box_term else {}
+    return {**out, "anchor": _sum_shape(jnp.where(mask, anchor_distance(tf.node_box, gt), 0.0)),
             "leaf": _sum_shape(jnp.where(mask, leaf, 0.0))}
 
 
@@ -85,8 +119,8 @@ def edge_maps(tf: TeacherForced, batch: TreeBatch) -> tuple[jax.Array, jax.Array
     return box_a, box_b, symmetry_map(box_a, box_b, jnp.asarray(batch.edge_type))
 
 
-def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: jax.Array) -> dict[str, jax.Array]:
-    """Sym / adj losses between the predicted boxes of every listed edge's two children.
+def sibling_term(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: jax.Array) -> ChamferTerm:
+    """``sym`` / ``adj``: the losses between the predicted boxes of every listed edge's two children.
 
     Sym: area-weighted two-way chamfer after mapping a by the symmetry (not halved).
     Adj: StructureNet's ``dist1.min() + dist2.min()`` = twice the closest sample pair.
@@ -96,12 +130,20 @@ def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: j
         return [structure.gather_nodes(structure.with_dump_row(x), index) for x in per_edge]
 
     sym_a, sym_b, sym_map = edge_subset(batch.sym_edges, box_a, box_b, maps)
-    to_b, to_a = mapped_chamfer(sym_map, sym_a, sym_b)
-    sym = surface_mean(to_b, sym_a[..., 3:6]) + surface_mean(to_a, sym_b[..., 3:6])
     adj_a, adj_b = edge_subset(batch.adj_edges, box_a, box_b)
-    adj = 2 * jnp.min(nearest_sample_squared(box_points(adj_a), adj_b), axis=-1)
-    return {"sym": _sum_shape(jnp.where(jnp.asarray(batch.sym_edges >= 0), sym, 0.0)),
-            "adj": _sum_shape(jnp.where(jnp.asarray(batch.adj_edges >= 0), adj, 0.0))}
+
+    def reduce(distances):
+        to_b, to_a, adj = distances
+        sym = chamfer_mean(to_b, to_a, sym_a, sym_b)
+        return {"sym": _sum_shape(jnp.where(jnp.asarray(batch.sym_edges >= 0), sym, 0.0)),
+                "adj": _sum_shape(jnp.where(jnp.asarray(batch.adj_edges >= 0), 2 * min_along(adj, -1), 0.0))}
+
+    return ChamferTerm(mapped_chamfer_pairs(sym_map, sym_a, sym_b) + [(adj_a, adj_b)], reduce)
+
+
+def sibling_losses(batch: TreeBatch, box_a: jax.Array, box_b: jax.Array, maps: jax.Array) -> dict[str, jax.Array]:
+    """``sibling_term``'s values: {"sym", "adj"}, each (B,)."""
+    return evaluate([sibling_term(batch, box_a, box_b, maps)])
 
 
 def _nearest_in_boxes(points: jax.Array, boxes: jax.Array, box_mask: jax.Array) -> jax.Array:
@@ -134,33 +176,41 @@ def subtree_symmetry(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> ja
     term_map = jnp.take_along_axis(maps, jnp.maximum(batch.sub_edge, 0)[..., None, None], axis=1)
     boxes_a = map_box(term_map[:, :, None], boxes_a)
 
+    # both directions at once (one copy of the code, as ``sample_chamfers``): the sources
+    # a then b along the term axis, each against the other side's boxes
     b, s, k = mask_a.shape
-    pts_a = box_points(boxes_a).reshape(b, s, -1, 3)  # (B, S, K * P, 3)
-    pts_b = box_points(boxes_b).reshape(b, s, -1, 3)
-    n_pts = pts_a.shape[2] // k
-    pt_mask_a, pt_mask_b = jnp.repeat(mask_a, n_pts, axis=-1), jnp.repeat(mask_b, n_pts, axis=-1)
-    to_b = _nearest_in_boxes(pts_a, boxes_b, mask_b)
-    to_a = _nearest_in_boxes(pts_b, boxes_a, mask_a)
-
-    mean_a = sum_last(jnp.where(pt_mask_a, to_b, 0.0)) / jnp.maximum(jnp.sum(pt_mask_a, -1), 1)
-    mean_b = sum_last(jnp.where(pt_mask_b, to_a, 0.0)) / jnp.maximum(jnp.sum(pt_mask_b, -1), 1)
-    sym = (mean_a + mean_b) * jnp.asarray(batch.sub_weight, jnp.float32)
+    sources, masks = jnp.concatenate([boxes_a, boxes_b], 1), jnp.concatenate([mask_a, mask_b], 1)
+    targets, target_masks = jnp.concatenate([boxes_b, boxes_a], 1), jnp.concatenate([mask_b, mask_a], 1)
+    points = box_points(sources).reshape(b, 2 * s, -1, 3)  # (B, 2S, K * P, 3)
+    point_mask = jnp.repeat(masks, points.shape[2] // k, axis=-1)
+    nearest = _nearest_in_boxes(points, targets, target_masks)
+    means = sum_last(jnp.where(point_mask, nearest, 0.0)) / jnp.maximum(jnp.sum(point_mask, -1), 1)  # (B, 2S)
+    sym = (means[:, :s] + means[:, s:]) * jnp.asarray(batch.sub_weight, jnp.float32)
     return _sum_shape(jnp.where(jnp.asarray(batch.sub_exists), sym, 0.0))
 
 
-def subtree_adjacency(tf: TeacherForced, batch: TreeBatch) -> jax.Array:
-    """StructureNet's subtree adjacency term, per shape (B,): between two adjacent siblings
-    one of which is inner, twice the closest pair of samples of their subtrees' leaves (a
-    minimum over the term's leaf pairs).
+def subtree_adjacency_term(tf: TeacherForced, batch: TreeBatch) -> ChamferTerm:
+    """``subtree_adj``: StructureNet's subtree adjacency term, per shape (B,): between two
+    adjacent siblings one of which is inner, twice the closest pair of samples of their
+    subtrees' leaves (a minimum over the term's leaf pairs).
     """
     boxes = structure.with_dump_row(tf.node_box)
     box_a = structure.gather_nodes(boxes, batch.adj_pair_a)  # (B, P, 12)
     box_b = structure.gather_nodes(boxes, batch.adj_pair_b)
-    closest = jnp.min(nearest_sample_squared(box_points(box_a), box_b), axis=-1)  # (B, P)
     exists = jnp.asarray(batch.adj_exists)
     in_term = jnp.asarray(batch.adj_pair_term)[..., None] == jnp.arange(exists.shape[1])  # (B, P, A)
-    per_term = jnp.min(jnp.where(in_term, closest[..., None], _FAR), axis=1)  # (B, A)
-    return _sum_shape(2 * jnp.where(exists, per_term, 0.0))
+
+    def reduce(distances):
+        closest = min_along(distances[0], -1)  # (B, P)
+        per_term = min_along(jnp.where(in_term, closest[..., None], _FAR), 1)  # (B, A)
+        return {"subtree_adj": _sum_shape(2 * jnp.where(exists, per_term, 0.0))}
+
+    return ChamferTerm([(box_a, box_b)], reduce)
+
+
+def subtree_adjacency(tf: TeacherForced, batch: TreeBatch) -> jax.Array:
+    """``subtree_adjacency_term``'s value, (B,)."""
+    return evaluate([subtree_adjacency_term(tf, batch)])["subtree_adj"]
 
 
 def kl_divergence_per_dimension(mu: jax.Array, logvar: jax.Array) -> jax.Array:
@@ -192,13 +242,14 @@ def reconstruction_losses(tf: TeacherForced, batch: TreeBatch, config: ModelConf
     """All unweighted reconstruction terms, each (B,): box (incl. unused slots), anchor, leaf,
     exists, semantic, edge_exists, sym, adj."""
     adjacency = structure.graph_adjacency(batch, config.n_edge_types)
-    out = node_losses(tf, batch)
+    out = node_losses(tf, batch, box_term=False)
     graph = graph_losses(tf, batch, adjacency, config)
-    out["box"] = out["box"] + graph.pop("unused_box")
-    out.update(graph)
     box_a, box_b, maps = edge_maps(tf, batch)
-    sibling = sibling_losses(batch, box_a, box_b, maps)
-    out["sym"] = sibling["sym"] + subtree_symmetry(tf, batch, maps)
-    out["adj"] = sibling["adj"] + subtree_adjacency(tf, batch)
+    chamfers = evaluate([node_box_term(tf, batch), sibling_term(batch, box_a, box_b, maps),
+                         subtree_adjacency_term(tf, batch)])
+    out["box"] = chamfers["box"] + graph.pop("unused_box")
+    out.update(graph)
+    out["sym"] = chamfers["sym"] + subtree_symmetry(tf, batch, maps)
+    out["adj"] = chamfers["adj"] + chamfers["subtree_adj"]
     return out
 
