@@ -8,7 +8,9 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
-	$(BIN)/pip install -e '.[dev,reference]'
+# --no-compile: Python byte-compiles the modules it imports on first use; compiling every file of
+# jax, scipy and matplotlib up front made the install 64 s here instead of 25 s
+	$(BIN)/pip install --no-compile -e '.[dev,reference]'
 	touch $(STAMP)
 
 demo: $(STAMP)

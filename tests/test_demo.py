@@ -14,12 +14,12 @@ from jaxstruct.train.config import load_config
 from tiny_runs import REPO, metrics_rows, xla_optimisations_off
 
 CONFIGS = os.path.join(REPO, "configs")
-DEMO_EPOCHS = 5
+DEMO_EPOCHS = 3  # measured: train total 204 at step 5, 72 at step 45 (the end of epoch 3)
 
 
 @pytest.mark.slow
 def test_demo_trains_the_smoke_config_then_samples_and_scores(tmp_path, capsys):
-    """``jaxstruct demo`` (what ``make demo`` runs): the smoke config trains end to end (5 of
+    """``jaxstruct demo`` (what ``make demo`` runs): the smoke config trains end to end (3 of
     its 30 epochs: the test is of the pipeline, and the 450 steps were a third of the suite's
     longest worker), the samples are valid hierarchies, and each is scored by the physics core
     and rendered."""
