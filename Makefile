@@ -8,9 +8,10 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
-# --no-compile: Python byte-compiles the modules it imports on first use; compiling every file of
-# jax, scipy and matplotlib up front made the install 64 s here instead of 25 s
-	$(BIN)/pip install --no-compile -e '.[dev,reference]'
+# (not --no-compile: with PYTHONDONTWRITEBYTECODE set, as here, every process would then compile
+# every module it imports from source: 3.5 s more to import jax, scipy and matplotlib, and a clean
+# clone's make test took 1148 s with it, stop 34's tree 1021 s without)
+	$(BIN)/pip install -e '.[dev,reference]'
 	touch $(STAMP)
 
 demo: $(STAMP)
