@@ -14,13 +14,16 @@ data:
   bucket_sizes: [26]         # one compiled step
 
 model:
-  # Ours, not StructureNet's (README): He init, a narrow initial posterior, the KL warm-up, twice
-  # the learning rate and the fitted sampling prior below. StructureNet's: model.encoder_init=torch
-  # model.decoder_init=torch model.posterior_logvar_init=null train.kl_warmup_steps=0
-  # train.lr=1e-3 sample.prior=standard
+  # Ours, not StructureNet's (README): He init, a narrow initial posterior, a fifth of the KL
+  # weight, the KL warm-up, twice the learning rate and the fitted sampling prior below.
+  # StructureNet's: model.encoder_init=torch model.decoder_init=torch model.posterior_logvar_init=null
+  # model.loss_weight_kldiv=0.05 train.kl_warmup_steps=0 train.lr=1e-3 sample.prior=standard
   encoder_init: he
   decoder_init: he
   posterior_logvar_init: -6.0   # sigma = 0.05 at the start
+  # StructureNet's beta is 0.05. At 0.01 these chairs' samples stand more often and keep more of
+  # their parts, and the reconstructions are closer (README, "The quick chairs": two trainings)
+  loss_weight_kldiv: 0.01
   # half StructureNet's 256: the step is 1.7x faster on 2 CPU cores and, measured here, learns
   # as much per step (val total 30.4 at step 1000 against 30.7 at 256)
   feature_size: 128

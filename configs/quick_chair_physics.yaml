@@ -6,6 +6,11 @@
 #   physics.start_step=250 physics.warmup_steps=250 train.ema_decay=0 train.epochs=76 sample.prior=standard
 extends: quick_chair
 
+model:
+  # StructureNet's beta, with which the README's experiment was measured (quick_chair's 0.01 came
+  # after it, in stop 38; the experiment has not been run at 0.01)
+  loss_weight_kldiv: 0.05
+
 train:
   # a parameter average over about the last 100 steps, which sampling and the experiment use for
   # both models (README: hovering samples 79.7 -> 60.7 of 97 for the baseline, 30.7 -> 23.3 for

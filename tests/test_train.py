@@ -85,10 +85,16 @@ def test_partnet_and_smoke_configs_load():
     assert (quick.model.encoder_init, quick.model.decoder_init, quick.train.kl_warmup_steps) == ("he", "he", 500)
     assert (quick.model.posterior_logvar_init, quick.model.feature_size, quick.train.epochs) == (-6.0, 128, 76)
     assert quick.sample.prior == "fitted" and default_config().sample.prior == "standard" and quick.train.lr == 2e-3
+    assert quick.model.loss_weight_kldiv == 0.01 and default_config().model.loss_weight_kldiv == 0.05
     # one override string away from StructureNet's settings at the same sizes
     sn = load_config(os.path.join(CONFIGS, "quick_chair.yaml"), QUICK_STRUCTURENET_OVERRIDES)
     assert (sn.model.encoder_init, sn.model.decoder_init, sn.model.posterior_logvar_init,
             sn.train.kl_warmup_steps, sn.sample.prior, sn.train.lr) == ("torch", "torch", None, 0, "standard", 1e-3)
+    # ... and the model section is StructureNet's (the default's) but for the sizes
+    assert dataclasses.replace(sn.model, feature_size=default_config().model.feature_size,
+                               hidden_size=default_config().model.hidden_size,
+                               decode_max_nodes=default_config().model.decode_max_nodes,
+                               decode_level_width=default_config().model.decode_level_width) == default_config().model
 
 
 def test_our_default_data_config_is_the_default_with_the_runs_overrides():
@@ -105,8 +111,8 @@ def test_our_default_data_config_is_the_default_with_the_runs_overrides():
 
 # the README's StructureNet-settings run of the quick chairs
 QUICK_STRUCTURENET_OVERRIDES = ["model.encoder_init=torch", "model.decoder_init=torch",
-                                "model.posterior_logvar_init=null", "train.kl_warmup_steps=0", "train.lr=1e-3",
-                                "sample.prior=standard"]
+                                "model.posterior_logvar_init=null", "model.loss_weight_kldiv=0.05",
+                                "train.kl_warmup_steps=0", "train.lr=1e-3", "sample.prior=standard"]
 
 
 def test_physics_configs_extend_their_base_and_turn_physics_on():
@@ -125,7 +131,9 @@ def test_physics_configs_extend_their_base_and_turn_physics_on():
         assert (on.train.ema_decay, off.train.ema_decay) == (0.99, 0.0)
         assert on.sample.prior == "aggregate" and off.sample.prior != "aggregate"
         longer = {"quick_chair_physics": 88}.get(name, off.train.epochs)  # a longer physics phase at the end
-        assert (on.data, on.model, on.train) == (off.data, off.model,
+        # the quick experiment keeps StructureNet's KL weight, with which it was measured (README)
+        beta = {"quick_chair_physics": 0.05}.get(name, off.model.loss_weight_kldiv)
+        assert (on.data, on.model, on.train) == (off.data, dataclasses.replace(off.model, loss_weight_kldiv=beta),
                                                  dataclasses.replace(off.train, ema_decay=0.99, epochs=longer))
 
 
