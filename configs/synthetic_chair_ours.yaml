@@ -1,5 +1,5 @@
 # Ours on the embedded default data: configs/synthetic_chair.yaml's 4000 procedural chairs and
-# 30 epochs, with the quick chairs' five settings (He init, sigma_0 = 0.05, a 500-step KL warm-up,
+# 30 epochs, with five of the quick chairs' settings (He init, sigma_0 = 0.05, a 500-step KL warm-up,
 # lr 2e-3, the fitted sampling prior) at their feature 128, and free bits (1 nat a latent
 # dimension). At StructureNet's 256 the five settings collapse on these chairs; at 128 they
 # reconstruct as well as StructureNet's settings with more diverse samples, and free bits make
