@@ -22,7 +22,7 @@ model:
   decoder_init: he
   posterior_logvar_init: -6.0   # sigma = 0.05 at the start
   # StructureNet's beta is 0.05. At 0.01 these chairs' samples stand more often and keep more of
-  # their parts, and the reconstructions are closer (README, "The quick chairs": two trainings)
+  # their parts, and the reconstructions are closer (README, "The quick chairs": three trainings)
   loss_weight_kldiv: 0.01
   # half StructureNet's 256: the step is 1.7x faster on 2 CPU cores and, measured here, learns
   # as much per step (val total 30.4 at step 1000 against 30.7 at 256)

@@ -91,10 +91,10 @@ def test_partnet_and_smoke_configs_load():
     assert (sn.model.encoder_init, sn.model.decoder_init, sn.model.posterior_logvar_init,
             sn.train.kl_warmup_steps, sn.sample.prior, sn.train.lr) == ("torch", "torch", None, 0, "standard", 1e-3)
     # ... and the model section is StructureNet's (the default's) but for the sizes
-    assert dataclasses.replace(sn.model, feature_size=default_config().model.feature_size,
-                               hidden_size=default_config().model.hidden_size,
-                               decode_max_nodes=default_config().model.decode_max_nodes,
-                               decode_level_width=default_config().model.decode_level_width) == default_config().model
+    structurenet = default_config().model
+    assert dataclasses.replace(sn.model, feature_size=structurenet.feature_size, hidden_size=structurenet.hidden_size,
+                               decode_max_nodes=structurenet.decode_max_nodes,
+                               decode_level_width=structurenet.decode_level_width) == structurenet
 
 
 def test_our_default_data_config_is_the_default_with_the_runs_overrides():
