@@ -18,6 +18,8 @@ import jaxstruct as js  # noqa: E402
 from jaxstruct.io import ShapeError, dumps_shape  # noqa: E402
 from jaxstruct.physics.pipeline import score_shapes  # noqa: E402
 
+COMPILE_BOUND = True  # XLA's optimisations off for this module's programs (tests/conftest.py)
+
 CHAIR = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 
 

@@ -6,6 +6,8 @@ import pytest
 
 from jaxstruct.cli import main
 
+COMPILE_BOUND = True  # XLA's optimisations off for this module's programs (tests/conftest.py)
+
 CHAIR = "tests/data/partnet_chair_example.json"
 GOOD_BOX = [0, 0.5, 0, 1, 1, 1, 1, 0, 0, 0, 1, 0]
 

@@ -19,6 +19,8 @@ from jaxstruct.physics.system import force_system, pad_boxes, pad_structure
 from jaxstruct.shape import make_box
 from shapes import rot_z
 
+COMPILE_BOUND = True  # XLA's optimisations off for this module's programs (tests/conftest.py)
+
 CONFIG = PhysicsConfig()
 REL_TOL = ContactConfig().rel_tol
 # the tipped box: its centre of mass is over its lowest edge at 30 degrees (tan 30 = W / H)
@@ -256,8 +258,10 @@ def test_jax_recomputes_the_host_vertices_and_their_derivatives_across_closed_ga
     def jax_vertices(x):
         return force_system(jnp.concatenate([x, padding]), structure, CONFIG.contact).vertices[:n]
 
-    np.testing.assert_allclose(jax_vertices(jnp.asarray(boxes)), interfaces.vertices, atol=1e-13)
-    jacobian = np.asarray(jax.jacfwd(jax_vertices)(jnp.asarray(boxes)))  # (V, 3, P, 12)
+    # one program (eager, each operation would compile on its own)
+    vertices, jacobian = jax.jit(lambda x: (jax_vertices(x), jax.jacfwd(jax_vertices)(x)))(jnp.asarray(boxes))
+    np.testing.assert_allclose(vertices, interfaces.vertices, atol=1e-13)
+    jacobian = np.asarray(jacobian)  # (V, 3, P, 12)
     h = 1e-6
     for part, k in itertools.product(range(len(boxes)), range(12)):
         plus, minus = boxes.copy(), boxes.copy()

@@ -14,6 +14,8 @@ from jaxstruct.io import load_shape, save_shape
 from jaxstruct.shape import leaf_boxes, make_leaf, make_node, replace_leaf_boxes
 from shapes import block_on_ground, floating_block, overhang
 
+COMPILE_BOUND = True  # XLA's optimisations off for this module's programs (tests/conftest.py)
+
 CHAIR = "tests/data/partnet_chair_example.json"
 
 # The reported (polished) MOI against the exact optimum of the exported QP, relative: the

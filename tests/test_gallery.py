@@ -12,6 +12,8 @@ from jaxstruct.io import save_shape
 from jaxstruct.physics.pipeline import score_shapes
 from jaxstruct.shape import make_leaf, make_node
 
+COMPILE_BOUND = True  # XLA's optimisations off for this module's programs (tests/conftest.py)
+
 BASELINE = {"standing": block_on_ground(), "hovering": floating_block(), "tipping": overhang(0.9)}
 PHYSICS = {"standing": block_on_ground((1.0, 2.0, 1.0)), "leaning": overhang(0.7)}
 

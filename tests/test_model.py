@@ -471,12 +471,16 @@ def test_subtree_terms_match_brute_force(sem):
     assert b.adj_exists.sum() > 0 and b.sub_exists.sum() == 1
     rng = np.random.default_rng(5)
     node_box = jnp.asarray(b.node_box + rng.normal(0, 0.02, b.node_box.shape), jnp.float32)
-    fake = losses.TeacherForced(*([None] * 8))._replace(node_box=node_box)
-    _, _, maps = losses.edge_maps(fake, b)
-    adj = float(losses.subtree_adjacency(fake, b)[0])
-    sym = float(losses.subtree_symmetry(fake, b, maps)[0])
 
-    points = np.asarray(boxes.box_points(node_box[0]), np.float64)  # (N, 150, 3)
+    @jax.jit  # one program (eager, each operation would compile on its own)
+    def terms(node_box):
+        fake = losses.TeacherForced(*([None] * 8))._replace(node_box=node_box)
+        _, _, maps = losses.edge_maps(fake, b)
+        return (losses.subtree_adjacency(fake, b)[0], losses.subtree_symmetry(fake, b, maps)[0], maps,
+                boxes.box_points(node_box[0]))
+
+    adj, sym, maps, points = terms(node_box)
+    adj, sym, points = float(adj), float(sym), np.asarray(points, np.float64)  # points (N, 150, 3)
     def d2(p, q):
         return np.sum((p[:, None] - q[None]) ** 2, -1)
     expected_adj = 0.0
@@ -485,7 +489,8 @@ def test_subtree_terms_match_brute_force(sem):
         expected_adj += 2 * min(d2(points[b.adj_pair_a[0, k]], points[b.adj_pair_b[0, k]]).min() for k in pairs)
     (t,) = np.flatnonzero(b.sub_exists[0])
     side_a, side_b = (n[n >= 0] for n in (b.sub_nodes_a[0, t], b.sub_nodes_b[0, t]))
-    mapped = np.asarray(boxes.box_points(boxes.map_box(maps[0, b.sub_edge[0, t]], node_box[0, side_a])))
+    mapped = np.asarray(jax.jit(lambda m, x: boxes.box_points(boxes.map_box(m, x)))(maps[0, b.sub_edge[0, t]],
+                                                                                    node_box[0, side_a]))
     pa, pb = mapped.reshape(-1, 3), points[side_b].reshape(-1, 3)
     d = d2(pa, pb)
     expected_sym = (d.min(1).mean() + d.min(0).mean()) * b.sub_weight[0, t]

@@ -100,13 +100,14 @@ def test_jax_separating_gaps_match_the_host_and_finite_differences():
     host = separating_gap(with_ground(box_frames(boxes), ContactConfig()), i, j)
     mask = jnp.ones(p, bool)
 
+    @jax.jit
     def gaps(b):
         return separating_gaps(b, mask, jnp.asarray(i), jnp.asarray(j))
 
     np.testing.assert_allclose(np.asarray(gaps(jnp.asarray(boxes))), host, rtol=1e-12, atol=1e-12)
     assert (host > 0).sum() >= 4 and host[0] < 0  # separated pairs and an overlapping one
     direction = rng.normal(size=boxes.shape)
-    jac = jax.jacfwd(gaps)(jnp.asarray(boxes))
+    jac = jax.jit(jax.jacfwd(gaps))(jnp.asarray(boxes))
     along = np.einsum("kpc,pc->k", np.asarray(jac), direction)
     h = 1e-6
     central = (np.asarray(gaps(jnp.asarray(boxes + h * direction))) - np.asarray(gaps(jnp.asarray(boxes - h * direction)))) / (2 * h)
@@ -181,10 +182,11 @@ def test_jax_vertices_are_the_corners_of_the_boolean_section(chair_boxes):
     """Every vertex JAX recomputes from the box parameters lies on its interface's section plane at
     a corner of the manifold3d polygon, and together they span its whole area."""
     checked = 0
+    vertices_of = jax.jit(lambda b, s: force_system(b, s, CONFIG.contact).vertices)
     for boxes in (chair_boxes, plank_against_wall(np.radians(40)), slab_on_legs()):
         interfaces = compute_interfaces(boxes)
         b, s = padded(boxes)
-        vertices = np.asarray(force_system(b, s, CONFIG.contact).vertices)[:len(interfaces.vert_iface)]
+        vertices = np.asarray(vertices_of(b, s))[:len(interfaces.vert_iface)]
         for k in range(interfaces.n_interfaces):
             expected, basis, height = boolean_section_of_interface(boxes, interfaces, k)
             found = vertices[interfaces.vert_iface == k]
@@ -217,19 +219,25 @@ def test_order_invariance_and_determinism(chair_boxes):
 
 # --- solver internals ------------------------------------------------------------------------
 
+@jax.jit
+def _padded_problem(b, s):
+    return dual_problem(force_system(b, s, CONFIG.contact), CONFIG.relax)[0]
+
+
 def _problem(boxes):
-    b, s = padded(boxes)
-    problem, _, _ = dual_problem(force_system(b, s, CONFIG.contact), CONFIG.relax)
-    return problem
+    return _padded_problem(*padded(boxes))
 
 
 def test_gradient_and_hessian_match_autodiff(chair_boxes):
     problem = _problem(short_leg(chair_boxes))
     lam = 1e-7 * jax.random.normal(jax.random.PRNGKey(0), problem.gravity.shape)
-    np.testing.assert_allclose(dual_gradient(lam, problem), jax.grad(dual_objective)(lam, problem),
-                               rtol=1e-8, atol=1e-12)
-    hess = jax.hessian(lambda x: dual_objective(x.reshape(lam.shape), problem))(lam.reshape(-1))
-    np.testing.assert_allclose(dual_hessian(lam, problem), hess, rtol=1e-8, atol=1e-6)
+    # one program (eager, each operation would compile on its own)
+    ours, autodiff = jax.jit(lambda lam, problem: (
+        (dual_gradient(lam, problem), dual_hessian(lam, problem)),
+        (jax.grad(dual_objective)(lam, problem),
+         jax.hessian(lambda x: dual_objective(x.reshape(lam.shape), problem))(lam.reshape(-1)))))(lam, problem)
+    np.testing.assert_allclose(ours[0], autodiff[0], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(ours[1], autodiff[1], rtol=1e-8, atol=1e-6)
 
 
 def test_relaxed_primal_solved_apart_has_the_dual_forces_and_residual_lambda_over_rho(chair_boxes):
@@ -275,6 +283,9 @@ def _loss_fixed_jit(boxes, structure):
     return physics_loss(boxes, structure, CONFIG)[0]
 
 
+_grad_fixed_jit = jax.jit(jax.grad(lambda boxes, structure: physics_loss(boxes, structure, CONFIG)[0]))
+
+
 def _loss_fixed(structure):
     return lambda boxes: float(_loss_fixed_jit(jnp.asarray(pad_boxes(boxes, 8)), structure))
 
@@ -283,7 +294,7 @@ def _loss_fixed(structure):
 def test_gradient_matches_finite_differences_with_fixed_interfaces(chair_boxes, case):
     boxes = short_leg(chair_boxes) if case == "short_leg" else overhang(0.7)
     b, structure = padded(boxes)
-    grad = np.asarray(jax.grad(lambda x: physics_loss(x, structure, CONFIG)[0])(b))[: len(boxes)]
+    grad = np.asarray(_grad_fixed_jit(b, structure))[: len(boxes)]
     rows = list(range(len(boxes)))[:3]
     fd = _central_difference(_loss_fixed(structure), boxes, rows)
     scale = np.abs(grad).max()
@@ -394,8 +405,9 @@ def shapes_solved_alone(chair_boxes):
     each solved alone: the reference of both starts of the batched solve."""
     boxes, structure = _batch_test_shapes(chair_boxes)
     alone = jax.vmap(lambda b, s: shape_physics(b, s, CONFIG))
-    gradient = jax.grad(lambda x: jnp.sum(alone(x, structure).moi))(boxes)
-    return boxes, structure, alone(boxes, structure), gradient
+    solved, gradient = jax.jit(lambda x, s: (alone(x, s), jax.grad(lambda y: jnp.sum(alone(y, s).moi))(x)))(
+        boxes, structure)
+    return boxes, structure, solved, gradient
 
 
 @pytest.mark.parametrize("start", ["smoothing", "interior_point"])
@@ -408,12 +420,11 @@ def test_batched_solve_gives_every_shape_its_own_solution_and_gradient(shapes_so
     boxes, structure, ref, g_ref = shapes_solved_alone
     schedule = BatchSchedule(first_steps=2, straggler_rows=1, more_steps=3, start=start)
     batched = lambda b: batch_physics(b, structure, CONFIG, schedule)  # noqa: E731
-    out = batched(boxes)
+    out, g_out = jax.jit(lambda b: (batched(b), jax.grad(lambda y: jnp.sum(batched(y).moi))(b)))(boxes)
     assert np.all(np.asarray(out.status) == 0) and np.all(np.asarray(ref.status) == 0)
     assert int(np.asarray(ref.num_steps).max()) > 5  # the passes were needed
     np.testing.assert_allclose(out.moi, ref.moi, rtol=1e-9, atol=1e-15)
     assert float(np.max(out.moi)) > 1e-5
-    g_out = jax.grad(lambda b: jnp.sum(batched(b).moi))(boxes)
     # both stop within the solver's tolerance, by different paths: gradients agree to 1e-6 of their scale
     np.testing.assert_allclose(g_out, g_ref, rtol=1e-6, atol=1e-6 * float(jnp.abs(g_ref).max()))
 

@@ -12,6 +12,8 @@ from jaxstruct.physics.force_model import FRICTION_COEFFICIENT
 from jaxstruct.physics.reference import DEFAULT_ALPHA, equilibrium_matrix, exact_moi, make_force_system, seed_moi
 from jaxstruct.physics.solver import Relaxation, dual_problem, primal_from_dual, solve_dual
 
+COMPILE_BOUND = True  # XLA's optimisations off for this module's programs (tests/conftest.py)
+
 
 def block_on_ground(centroid_x: float):
     """A unit-weight block on the ground (index 1) through 4 vertices at x in {0, 1}, z = ±0.5:

@@ -84,12 +84,16 @@ def test_leaf_selection_keeps_real_leaves_in_node_order_and_leaves_out_big_shape
 def test_teacher_forced_and_free_leaves_match_the_trees(batch, trees, config, params, sem):
     """Teacher forced: the ground-truth leaves; ``posterior``: the leaves of the free decodings
     of the step's own posterior samples z, one per valid row."""
-    forward = vae.forward(params, batch, KEY, config)
-    tf = pl.teacher_forced_leaves(forward.decoded.node_box, batch, 8)
-    assert np.asarray(tf.mask).sum(1).tolist() == [len(leaf_boxes(t)) for t in trees]
     posterior = pl.PhysicsLoss(dataclasses.replace(SETTINGS, decoding="posterior", max_parts=64), config)
-    leaves = posterior.leaves(params, batch, forward, KEY)
-    free = vae.decode(params, forward.z, config)
+
+    @jax.jit  # one program (eager, each operation would compile on its own)
+    def leaves_of(params, batch):
+        forward = vae.forward(params, batch, KEY, config)
+        return (pl.teacher_forced_leaves(forward.decoded.node_box, batch, 8),
+                posterior.leaves(params, batch, forward, KEY), vae.decode(params, forward.z, config))
+
+    tf, leaves, free = leaves_of(params, batch)
+    assert np.asarray(tf.mask).sum(1).tolist() == [len(leaf_boxes(t)) for t in trees]
     np.testing.assert_array_equal(leaves.scored, np.asarray(batch.shape_valid))
     for row, tree in enumerate(vae.decoded_to_trees(free, sem)):
         want = np.sort(leaf_boxes(tree)[:, :6], axis=0)
@@ -126,18 +130,20 @@ def test_physics_gradient_into_the_network_matches_central_differences(config, b
     (value, metrics), grads = physics_value_and_grad(params)
     assert float(metrics["moi"]) > 1.0  # the random network's chairs are far from standing
     assert float(metrics["physics_left_out"]) == 0
-    grad_norm = float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads))))
+    # the arithmetic on the parameter trees in numpy: eager, each JAX operation would compile on its own
+    grads, params = (jax.tree.map(np.asarray, tree) for tree in (grads, params))
+    grad_norm = float(np.sqrt(sum(np.sum(g.astype(np.float64) ** 2) for g in jax.tree.leaves(grads))))
     assert grad_norm > 1.0
     # the physics trains the decoder only: z is held (``through_encoder`` off)
-    assert all(float(jnp.max(jnp.abs(g))) == 0.0 for g in jax.tree.leaves(grads["encoder"]))
+    assert all(float(np.max(np.abs(g))) == 0.0 for g in jax.tree.leaves(grads["encoder"]))
     # the value of the compiled value-and-gradient: a second, forward-only program would cost a compile
     f = lambda p: physics_value_and_grad(p)[0][0]  # noqa: E731
     rng = np.random.default_rng(0)
-    direction = jax.tree.map(lambda x: jnp.asarray(rng.standard_normal(x.shape), x.dtype), params)
-    along = sum(float(jnp.sum(g * d)) for g, d in zip(jax.tree.leaves(grads), jax.tree.leaves(direction)))
+    direction = jax.tree.map(lambda x: rng.standard_normal(x.shape).astype(x.dtype), params)
+    along = sum(float(np.sum(g.astype(np.float64) * d)) for g, d in zip(jax.tree.leaves(grads), jax.tree.leaves(direction)))
     for h in (1e-4, 3e-5):  # small enough that no contact changes (3e-4 changes some), large for float32 boxes
-        plus = float(f(jax.tree.map(lambda p, d: p + h * d, params, direction)))
-        minus = float(f(jax.tree.map(lambda p, d: p - h * d, params, direction)))
+        plus = float(f(jax.tree.map(lambda p, d: p + np.float32(h) * d, params, direction)))
+        minus = float(f(jax.tree.map(lambda p, d: p - np.float32(h) * d, params, direction)))
         assert (plus - minus) / (2 * h) == pytest.approx(along, rel=2e-3)
 
 
@@ -210,13 +216,18 @@ def test_training_on_the_physics_alone_makes_the_chairs_stand(params, physics_va
     import optax
 
     optimizer = optax.adam(3e-3)
+
+    @jax.jit  # one program (eager, each operation would compile on its own)
+    def update(grads, state, p):
+        updates, state = optimizer.update(grads, state, p)
+        return optax.apply_updates(p, updates), state
+
     state, p = optimizer.init(params), params
     history = []
     for _ in range(60):
         (value, _), grads = physics_value_and_grad(p)
         history.append(float(value))
-        updates, state = optimizer.update(grads, state, p)
-        p = optax.apply_updates(p, updates)
+        p, state = update(grads, state, p)
     assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(p))  # float64 physics, float32 model
     assert history[0] > 100 and min(history[-10:]) < history[0] / 100, history[::10]
 

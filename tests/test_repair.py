@@ -15,6 +15,8 @@ from jaxstruct.physics.pipeline import host_force_system, score_shapes
 from jaxstruct.physics.reference import exact_moi
 from jaxstruct.shape import Node, iter_nodes, leaf_boxes, leaf_labels, make_leaf
 
+COMPILE_BOUND = True  # XLA's optimisations off for this module's programs (tests/conftest.py)
+
 CHAIR = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 BACK, SEAT, FIRST_LEG = 0, 1, 2
 

@@ -122,14 +122,19 @@ def _score(result: PhysicsResult, row: int, interfaces: Interfaces, grad, boxes,
                       grad=None if grad is None else grad[:n_parts], boxes=boxes, labels=labels)
 
 
+@functools.partial(jax.jit, static_argnums=2)
+def _force_systems(boxes, structure, contact):
+    """``force_system`` over a stacked batch, jitted: eager, each of its operations compiles alone."""
+    return jax.vmap(lambda b, s: force_system(b, s, contact))(boxes, structure)
+
+
 def host_force_system(boxes: np.ndarray, interfaces: Interfaces,
                       config: PhysicsConfig = PhysicsConfig()) -> ForceSystem:
     """The same force system as compact numpy arrays for the scipy reference solvers: active
     vertices only (``vert_mask`` all True), P real parts, ground = index P."""
     bucket = bucket_for(interfaces.n_parts, len(interfaces.vert_iface))
     b, s = stack_padded([boxes], [interfaces], bucket)
-    system = jax.tree.map(lambda x: np.asarray(x[0]), jax.vmap(
-        lambda bb, ss: force_system(bb, ss, config.contact))(b, s))
+    system = jax.tree.map(lambda x: np.asarray(x[0]), _force_systems(b, s, config.contact))
     p = interfaces.n_parts
     keep = system.vert_mask
     ground = lambda idx: np.where(idx == bucket.n_parts, p, idx)  # noqa: E731
