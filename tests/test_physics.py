@@ -333,10 +333,11 @@ def test_danskin_value_gradient_agrees_with_implicit_differentiation(chair_boxes
         lam = jax.lax.stop_gradient(solve_dual(problem, CONFIG.relax).multipliers)
         return -dual_objective(lam, problem) * weight**2
 
-    g_implicit = jax.grad(relaxed_implicit)(b)
-    g_danskin = jax.grad(relaxed_danskin)(b)
-    assert float(jnp.abs(g_implicit).max()) > 1e-6
-    np.testing.assert_allclose(g_implicit, g_danskin, rtol=1e-5, atol=1e-8 * float(jnp.abs(g_implicit).max()))
+    # one program (eager, each operation would compile on its own)
+    g_implicit, g_danskin = map(np.asarray, jax.jit(lambda x: (jax.grad(relaxed_implicit)(x),
+                                                               jax.grad(relaxed_danskin)(x)))(b))
+    assert float(np.abs(g_implicit).max()) > 1e-6
+    np.testing.assert_allclose(g_implicit, g_danskin, rtol=1e-5, atol=1e-8 * float(np.abs(g_implicit).max()))
 
 
 def test_moi_is_within_1e6_of_the_exact_qp(chair_boxes):
@@ -436,16 +437,22 @@ def test_the_interior_point_start_leaves_newton_a_few_steps(chair_boxes):
     from jaxstruct.physics.solver import interior_point_start, newton_root_find
 
     boxes, structure = _batch_test_shapes(chair_boxes)
-    problems = jax.vmap(lambda b, s: dual_problem(force_system(b, s, CONFIG.contact), CONFIG.relax)[0])(boxes, structure)
-    cold = jax.vmap(lambda p: solve_dual(p, CONFIG.relax))(problems)
-    start = jax.vmap(interior_point_start)(problems)
-    warm = jax.vmap(lambda p, lam: newton_root_find(p, CONFIG.relax, lam, 0.0, CONFIG.relax.max_steps))(
-        problems, start.multipliers)
+
+    @jax.jit  # one program (eager, each operation would compile on its own)
+    def solves(boxes, structure):
+        problems = jax.vmap(_padded_problem)(boxes, structure)
+        cold = jax.vmap(lambda p: solve_dual(p, CONFIG.relax))(problems)
+        start = jax.vmap(interior_point_start)(problems)
+        warm = jax.vmap(lambda p, lam: newton_root_find(p, CONFIG.relax, lam, 0.0, CONFIG.relax.max_steps))(
+            problems, start.multipliers)
+        return problems, cold, start, warm
+
+    problems, cold, start, warm = solves(boxes, structure)
     assert np.all(np.asarray(cold.status) == 0) and np.all(np.asarray(warm.status) == 0)
     assert int(np.asarray(cold.num_steps).max()) >= 30
     assert int(np.asarray(warm.num_steps).max()) <= 1  # measured: one step each
     assert int(np.asarray(start.iterations).max()) < 40  # the interior point converged, not ran out
-    value = jax.vmap(dual_objective)
+    value = jax.jit(jax.vmap(dual_objective))
     np.testing.assert_allclose(value(warm.multipliers, problems), value(cold.multipliers, problems), rtol=1e-12)
 
 

@@ -169,15 +169,16 @@ def test_held_boxes_send_their_gradient_to_the_decoder_and_not_to_z(config, batc
         decoded = vae.teacher_forced(p, latent, batch, config)
         return loss(decoded, decoded.node_box)
 
-    grads = jax.jit(lambda p, latent: [jax.grad(f, argnums=(0, 1))(p, latent) for f in (held, twice, through_z)])
-    (p_held, z_held), (p_twice, z_twice), (_, z_through) = grads(params, z)
-    decoded, boxes = vae.teacher_forced_held(params, z, batch, config)
+    # one program, the decoding with it (eager, each operation would compile on its own)
+    grads = jax.jit(lambda p, latent: ([jax.grad(f, argnums=(0, 1))(p, latent) for f in (held, twice, through_z)],
+                                       vae.teacher_forced_held(p, latent, batch, config)))
+    ((p_held, z_held), (p_twice, z_twice), (_, z_through)), (decoded, boxes) = jax.tree.map(np.asarray, grads(params, z))
     np.testing.assert_array_equal(boxes, decoded.node_box)
     for a, b in zip(jax.tree.leaves(p_held), jax.tree.leaves(p_twice)):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(b))) + 1e-7)
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * float(np.max(np.abs(b))) + 1e-7)
     np.testing.assert_allclose(z_held, z_twice, rtol=1e-4, atol=1e-6)
     # the held boxes' term does reach z when not held: the test can tell the two apart
-    assert float(jnp.max(jnp.abs(z_through - z_twice))) > 0.1 * float(jnp.max(jnp.abs(z_twice)))
+    assert float(np.max(np.abs(z_through - z_twice))) > 0.1 * float(np.max(np.abs(z_twice)))
 
 
 def test_hovering_box_moves_towards_the_grounded_parts_and_lands():
