@@ -389,10 +389,10 @@ def test_hessian_adjoint_matches_optimistix_implicit_adjoint(chair_boxes):
         lam = solve_dual(problem, CONFIG.relax, adjoint=adjoint).multipliers
         return jnp.sum((primal_from_dual(lam, problem)[:, 4] * weight) ** 2)
 
-    g_ours = jax.grad(moi)(b, "hessian")
-    g_optx = jax.grad(moi)(b, "optimistix")
-    assert float(jnp.abs(g_ours).max()) > 1e-6
-    np.testing.assert_allclose(g_ours, g_optx, rtol=1e-6, atol=1e-9 * float(jnp.abs(g_ours).max()))
+    # one program (eager, each operation would compile on its own)
+    g_ours, g_optx = map(np.asarray, jax.jit(lambda x: (jax.grad(moi)(x, "hessian"), jax.grad(moi)(x, "optimistix")))(b))
+    assert float(np.abs(g_ours).max()) > 1e-6
+    np.testing.assert_allclose(g_ours, g_optx, rtol=1e-6, atol=1e-9 * float(np.abs(g_ours).max()))
 
 
 def _batch_test_shapes(chair_boxes):
@@ -466,12 +466,16 @@ def test_the_interior_point_stops_on_a_shape_far_from_equilibrium():
     from jaxstruct.physics.solver import interior_point_start, newton_root_find
 
     boxes = leaf_boxes(load_shape(os.path.join(os.path.dirname(__file__), "data", "trained_far_from_equilibrium.json")))
-    b, structure = padded(boxes)
-    problem = dual_problem(force_system(b, structure, CONFIG.contact), CONFIG.relax)[0]
-    start = interior_point_start(problem)
+    problem = _padded_problem(*padded(boxes))
+
+    @jax.jit  # one program (eager, each operation would compile on its own)
+    def start_then_newton(problem):
+        start = interior_point_start(problem)
+        return start, newton_root_find(problem, CONFIG.relax, start.multipliers, 0.0, CONFIG.relax.max_steps)
+
+    start, warm = start_then_newton(problem)
     assert float(jnp.max(jnp.abs(start.multipliers))) > 50  # far from equilibrium
     assert int(start.iterations) <= 30
-    warm = newton_root_find(problem, CONFIG.relax, start.multipliers, 0.0, CONFIG.relax.max_steps)
     assert status_message(warm.status) == "successful" and int(warm.num_steps) <= 3
 
 

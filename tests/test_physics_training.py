@@ -349,8 +349,8 @@ def test_host_physics_finds_the_same_hovering_and_structures_with_and_without_th
 
 def test_fraction_scores_a_random_subset_of_rows(config, batch, params):
     loss = pl.PhysicsLoss(dataclasses.replace(SETTINGS, fraction=0.5), config)
-    forward = vae.forward(params, batch, KEY, config)
-    assert loss.leaves(params, batch, forward, KEY).mask.shape == (2, 8)
+    leaves = jax.eval_shape(lambda p, b: loss.leaves(p, b, vae.forward(p, b, KEY, config), KEY), params, batch)
+    assert leaves.mask.shape == (2, 8)  # (traced for its shapes only: nothing compiles)
 
 
 def test_gap_term_brings_a_part_within_reach_down_onto_its_support():
