@@ -1,4 +1,10 @@
-"""Shared test set-up: float64 JAX (as the CLI uses) and small analytic shapes."""
+"""Shared test set-up: float64 JAX (as the CLI uses) and small analytic shapes.
+
+No eager JAX in tests: a test or fixture jits its JAX arithmetic as one program (``jax.jit`` of
+the value, its gradient and whatever else it checks), or does it in numpy. Eagerly, each
+operation compiles a program of its own for each new shape: before stop 39 the suite compiled
+5153 such one-operation programs, 186 s of its 887 s of XLA compiling, 659 of them in one
+fixture and its test. ``jax.eval_shape`` checks shapes without compiling anything."""
 
 import os
 

@@ -258,7 +258,6 @@ def test_jax_recomputes_the_host_vertices_and_their_derivatives_across_closed_ga
     def jax_vertices(x):
         return force_system(jnp.concatenate([x, padding]), structure, CONFIG.contact).vertices[:n]
 
-    # one program (eager, each operation would compile on its own)
     vertices, jacobian = jax.jit(lambda x: (jax_vertices(x), jax.jacfwd(jax_vertices)(x)))(jnp.asarray(boxes))
     np.testing.assert_allclose(vertices, interfaces.vertices, atol=1e-13)
     jacobian = np.asarray(jacobian)  # (V, 3, P, 12)

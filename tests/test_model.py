@@ -472,7 +472,7 @@ def test_subtree_terms_match_brute_force(sem):
     rng = np.random.default_rng(5)
     node_box = jnp.asarray(b.node_box + rng.normal(0, 0.02, b.node_box.shape), jnp.float32)
 
-    @jax.jit  # one program (eager, each operation would compile on its own)
+    @jax.jit
     def terms(node_box):
         fake = losses.TeacherForced(*([None] * 8))._replace(node_box=node_box)
         _, _, maps = losses.edge_maps(fake, b)

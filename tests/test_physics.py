@@ -231,7 +231,6 @@ def _problem(boxes):
 def test_gradient_and_hessian_match_autodiff(chair_boxes):
     problem = _problem(short_leg(chair_boxes))
     lam = 1e-7 * jax.random.normal(jax.random.PRNGKey(0), problem.gravity.shape)
-    # one program (eager, each operation would compile on its own)
     ours, autodiff = jax.jit(lambda lam, problem: (
         (dual_gradient(lam, problem), dual_hessian(lam, problem)),
         (jax.grad(dual_objective)(lam, problem),
@@ -333,7 +332,6 @@ def test_danskin_value_gradient_agrees_with_implicit_differentiation(chair_boxes
         lam = jax.lax.stop_gradient(solve_dual(problem, CONFIG.relax).multipliers)
         return -dual_objective(lam, problem) * weight**2
 
-    # one program (eager, each operation would compile on its own)
     g_implicit, g_danskin = map(np.asarray, jax.jit(lambda x: (jax.grad(relaxed_implicit)(x),
                                                                jax.grad(relaxed_danskin)(x)))(b))
     assert float(np.abs(g_implicit).max()) > 1e-6
@@ -389,7 +387,6 @@ def test_hessian_adjoint_matches_optimistix_implicit_adjoint(chair_boxes):
         lam = solve_dual(problem, CONFIG.relax, adjoint=adjoint).multipliers
         return jnp.sum((primal_from_dual(lam, problem)[:, 4] * weight) ** 2)
 
-    # one program (eager, each operation would compile on its own)
     g_ours, g_optx = map(np.asarray, jax.jit(lambda x: (jax.grad(moi)(x, "hessian"), jax.grad(moi)(x, "optimistix")))(b))
     assert float(np.abs(g_ours).max()) > 1e-6
     np.testing.assert_allclose(g_ours, g_optx, rtol=1e-6, atol=1e-9 * float(np.abs(g_ours).max()))
@@ -438,7 +435,7 @@ def test_the_interior_point_start_leaves_newton_a_few_steps(chair_boxes):
 
     boxes, structure = _batch_test_shapes(chair_boxes)
 
-    @jax.jit  # one program (eager, each operation would compile on its own)
+    @jax.jit
     def solves(boxes, structure):
         problems = jax.vmap(_padded_problem)(boxes, structure)
         cold = jax.vmap(lambda p: solve_dual(p, CONFIG.relax))(problems)
@@ -468,7 +465,7 @@ def test_the_interior_point_stops_on_a_shape_far_from_equilibrium():
     boxes = leaf_boxes(load_shape(os.path.join(os.path.dirname(__file__), "data", "trained_far_from_equilibrium.json")))
     problem = _padded_problem(*padded(boxes))
 
-    @jax.jit  # one program (eager, each operation would compile on its own)
+    @jax.jit
     def start_then_newton(problem):
         start = interior_point_start(problem)
         return start, newton_root_find(problem, CONFIG.relax, start.multipliers, 0.0, CONFIG.relax.max_steps)

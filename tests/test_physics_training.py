@@ -86,7 +86,7 @@ def test_teacher_forced_and_free_leaves_match_the_trees(batch, trees, config, pa
     of the step's own posterior samples z, one per valid row."""
     posterior = pl.PhysicsLoss(dataclasses.replace(SETTINGS, decoding="posterior", max_parts=64), config)
 
-    @jax.jit  # one program (eager, each operation would compile on its own)
+    @jax.jit
     def leaves_of(params, batch):
         forward = vae.forward(params, batch, KEY, config)
         return (pl.teacher_forced_leaves(forward.decoded.node_box, batch, 8),
@@ -130,7 +130,7 @@ def test_physics_gradient_into_the_network_matches_central_differences(config, b
     (value, metrics), grads = physics_value_and_grad(params)
     assert float(metrics["moi"]) > 1.0  # the random network's chairs are far from standing
     assert float(metrics["physics_left_out"]) == 0
-    # the arithmetic on the parameter trees in numpy: eager, each JAX operation would compile on its own
+    # the arithmetic on the parameter trees in numpy (conftest: no eager JAX)
     grads, params = (jax.tree.map(np.asarray, tree) for tree in (grads, params))
     grad_norm = float(np.sqrt(sum(np.sum(g.astype(np.float64) ** 2) for g in jax.tree.leaves(grads))))
     assert grad_norm > 1.0
@@ -169,7 +169,6 @@ def test_held_boxes_send_their_gradient_to_the_decoder_and_not_to_z(config, batc
         decoded = vae.teacher_forced(p, latent, batch, config)
         return loss(decoded, decoded.node_box)
 
-    # one program, the decoding with it (eager, each operation would compile on its own)
     grads = jax.jit(lambda p, latent: ([jax.grad(f, argnums=(0, 1))(p, latent) for f in (held, twice, through_z)],
                                        vae.teacher_forced_held(p, latent, batch, config)))
     ((p_held, z_held), (p_twice, z_twice), (_, z_through)), (decoded, boxes) = jax.tree.map(np.asarray, grads(params, z))
@@ -218,7 +217,7 @@ def test_training_on_the_physics_alone_makes_the_chairs_stand(params, physics_va
 
     optimizer = optax.adam(3e-3)
 
-    @jax.jit  # one program (eager, each operation would compile on its own)
+    @jax.jit
     def update(grads, state, p):
         updates, state = optimizer.update(grads, state, p)
         return optax.apply_updates(p, updates), state
