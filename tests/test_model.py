@@ -24,10 +24,13 @@ from jaxstruct.train.step import init_train_state, make_optimizer, make_train_st
 EXAMPLE = os.path.join(os.path.dirname(__file__), "data", "partnet_chair_example.json")
 
 _encode = jax.jit(encode, static_argnums=2)
-# The step at which the three posteriors part moves with the last bits of the float32 loss sums
-# (measured, this seed: 12.4 nats at step 1000 before the losses' chamfers were evaluated in one
-# call, 0.20 at 1000 and 5.55 at 1250 after; 12.9 at 1500): 1250 leaves a margin.
-N_OVERFIT_STEPS = 1250
+# The step at which the three posteriors part moves with the last bits of the float32 loss sums,
+# and so with the code and the CPU: with this seed 12.4 nats at step 1000 before the losses'
+# chamfers were evaluated in one call, 5.55 at 1250 after (an earlier session's machine); on an AMD EPYC,
+# the same code, 0.12 at 1250 (two trees: the tests below failed at 1250 steps) and 5.0 at 1500.
+# There, init seeds 1 / 2 / 3 decode to the data's three trees with their leaf counts from steps
+# 1750 / 1250 / 1250 on, at least 13.6 nats apart from 1750 on: 2000 leaves a margin.
+N_OVERFIT_STEPS = 2000
 
 
 # ----------------------------------------------------------------------------- shapes
@@ -602,8 +605,9 @@ def test_overfit_drives_reconstruction_down(trained):
 @pytest.mark.slow
 def test_overfit_shapes_reconstruct_to_distinct_trees(trained, config, batch, trees):
     """The decoder must read the code, and fit what it reads: the three chairs' posterior means
-    decode to three trees with the data's leaf counts (6 / 7 / 11; measured at steps 750 and 1000: 7 / 7 /
-    11, two trees; at 1250 and 1500 these three). With PyTorch's init the three codes are nearly collinear (|mu| ratios 1.00 /
+    decode to three trees with the data's leaf counts (6 / 7 / 11; measured on an AMD EPYC, init
+    seed 1: 7 / 7 / 11, two trees, at steps 750 to 1250, 6 / 6 / 11 at 1500, these three from 1750
+    to 3000). With PyTorch's init the three codes are nearly collinear (|mu| ratios 1.00 /
     1.08 / 1.04) and all decode to one 7-leaf tree. With StructureNet's box-only matching
     (``match_existence`` off; an autoencoder) the trees differ but their leaf counts wander from one
     checkpoint to the next (every 250 steps from 1500 to 3000: 8/8/9, 5/7/4, 11/3/12, 5/8/10,
@@ -624,8 +628,9 @@ def test_posterior_is_not_collapsed_after_a_short_training_on_distinct_shapes(tr
     mu_d > 0.01, was misleading here: 0 to 13 of them come and go between checkpoints of runs
     whose posteriors overlap to 0.01-0.07 nats.
 
-    Measured: the closest two posteriors 0.20 nats apart at step 500, 0.18 at 750, 0.20 at 1000,
-    5.55 at 1250, 12.9 at 1500 (``N_OVERFIT_STEPS``);
+    Measured on an AMD EPYC, init seed 1: the closest two posteriors 0.06 nats apart at step 500,
+    0.02 at 750, 0.05 at 1000, 0.12 at 1250, 5.0 at 1500, 13.6 at 1750, 16.9 at 2000
+    (``N_OVERFIT_STEPS``; seeds 2 and 3: 38.7 and 14.9 at 2000);
     with StructureNet's box-only matching 0.001 nats and two trees at 1000 steps, 0.009 nats and
     one tree at 500 (this test was a strict xfail on it)."""
     state, _, _ = trained
