@@ -510,6 +510,8 @@ def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(ti
         assert 0 <= saved[name]["hovering_samples"] == sum(details["hovering"]) <= n_test
         assert [gap is not None for gap in details["hovering_gap"]] == details["hovering"]
         assert saved[name]["median_moi"] == pytest.approx(float(np.median(details["moi"])))
+        standing = [m for m, hovers in zip(details["moi"], details["hovering"]) if not hovers]
+        assert saved[name]["median_moi_standing"] == (pytest.approx(float(np.median(standing))) if standing else None)
         assert 0 < saved[name]["coverage"] <= 1 and saved[name]["recon_chamfer"] > 0 and saved[name]["train_seconds"] > 0
     assert saved["details"]["physics_curves"]["step"] == [int(r["step"]) for r in rows if r["split"] == "train"]
     with open(os.path.join(out, "report.md"), encoding="utf-8") as f:

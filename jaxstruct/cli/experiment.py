@@ -46,6 +46,10 @@ def run(args) -> int:
     width = max(len(k) for k in REPORT_KEYS)
     print(f"{'':{width}}  {'baseline':>12} {'physics':>12}")
     for key in REPORT_KEYS:
-        print(f"{key:{width}}  {report['baseline'][key]:>12.4g} {report['physics'][key]:>12.4g}")
+        print(f"{key:{width}}  " + " ".join(_cell(report[name][key]) for name in ("baseline", "physics")))
     print(f"report: {args.out}/report.md")
     return 0
+
+
+def _cell(value) -> str:
+    return f"{value:>12.4g}" if value is not None else f"{'none':>12}"

@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 
 MODELS = ("baseline", "physics")
-REPORT_KEYS = ("hovering_samples", "n_samples", "median_moi", "mean_moi", "mean_hover_penalty",
+REPORT_KEYS = ("hovering_samples", "n_samples", "median_moi", "median_moi_standing", "mean_moi", "mean_hover_penalty",
                "recon_chamfer", "coverage", "mmd", "train_seconds")
 WORST_SHOWN = 4
 
@@ -32,7 +32,11 @@ def model_configs(config):
 
 
 def sample_physics(samples) -> dict:
-    """MOI and Hover Penalty of each sample (float64 physics), as lists, and the summary numbers."""
+    """MOI and Hover Penalty of each sample (float64 physics), as lists, and the summary numbers.
+
+    A hovering part carries no force (the MOI is the grounded parts' equilibrium), so a model whose
+    samples hover has a low MOI for that reason: ``median_moi_standing`` is the median over the
+    samples with no hovering part (None where every sample hovers), the like-for-like figure."""
     from jaxstruct import api
     from jaxstruct.geometry.interfaces import hovering_gap
 
@@ -44,7 +48,9 @@ def sample_physics(samples) -> dict:
     return {"moi": moi.tolist(), "hover_penalty": hover.tolist(), "hovering": hovering.tolist(),
             "hovering_gap": gaps,
             "hovering_samples": int(hovering.sum()), "n_samples": len(scores),
-            "median_moi": float(np.median(moi)), "mean_moi": float(np.mean(moi)),
+            "median_moi": float(np.median(moi)),
+            "median_moi_standing": float(np.median(moi[~hovering])) if (~hovering).any() else None,
+            "mean_moi": float(np.mean(moi)),
             "mean_hover_penalty": float(np.mean(hover))}
 
 
@@ -228,7 +234,7 @@ def write_figures(out_dir: str, report: dict) -> dict:
 
 
 def _cell(value) -> str:
-    return f"{value:.4g}" if isinstance(value, float) else str(value)
+    return f"{value:.4g}" if isinstance(value, float) else "none" if value is None else str(value)
 
 
 def _parameters(models: dict, names: Sequence[str]) -> str:
