@@ -465,6 +465,23 @@ def test_metrics_csv_columns_and_rows(reference_run, tiny_config):
     assert all(np.isfinite(float(r["total"])) for r in rows)
 
 
+def test_sample_physics_takes_the_standing_median_over_the_samples_that_stand():
+    """A hovering part carries no force, so the MOI of a shape that hovers is its grounded parts'
+    (here a lone block's, 0): the median over all four shapes is 0, the standing two's is half
+    the overhang's MOI; where every shape hovers there is no standing median."""
+    from jaxstruct.eval.physics_experiment import format_value, sample_physics
+    from shapes import block_on_ground, floating_block, overhang
+
+    scored = sample_physics([overhang(0.7), block_on_ground(), floating_block(), floating_block(3.0)])
+    assert scored["hovering"] == [False, False, True, True] and scored["hovering_samples"] == 2
+    tipping, standing_block = scored["moi"][:2]
+    assert tipping > 1e-3 and standing_block < 1e-12 and max(scored["moi"][2:]) < 1e-12
+    assert scored["median_moi"] < 1e-12
+    assert scored["median_moi_standing"] == pytest.approx((tipping + standing_block) / 2, rel=1e-12)
+    none_stand = sample_physics([floating_block(), floating_block(3.0)])
+    assert none_stand["median_moi_standing"] is None and format_value(none_stand["median_moi_standing"]) == "none"
+
+
 @pytest.mark.slow
 def test_physics_experiment_trains_both_models_logs_moi_and_writes_the_report(tiny_experiment):
     """``run_experiment`` (the tiny one the tests share): the baseline and the physics model (MOI +

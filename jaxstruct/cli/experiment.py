@@ -27,7 +27,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from jaxstruct.cli import UsageError
     from jaxstruct.cli.train import check_overrides, load_run_config, run_training
-    from jaxstruct.eval.physics_experiment import REPORT_KEYS, run_experiment
+    from jaxstruct.eval.physics_experiment import MODELS, REPORT_KEYS, format_value, run_experiment
     from jaxstruct.train.config import resolve_config_path
     from jaxstruct.train.input_pipeline import DataError
     from jaxstruct.train.loop import TrainingInterrupted
@@ -46,10 +46,6 @@ def run(args) -> int:
     width = max(len(k) for k in REPORT_KEYS)
     print(f"{'':{width}}  {'baseline':>12} {'physics':>12}")
     for key in REPORT_KEYS:
-        print(f"{key:{width}}  " + " ".join(_cell(report[name][key]) for name in ("baseline", "physics")))
+        print(f"{key:{width}}  " + " ".join(f"{format_value(report[name][key]):>12}" for name in MODELS))
     print(f"report: {args.out}/report.md")
     return 0
-
-
-def _cell(value) -> str:
-    return f"{value:>12.4g}" if value is not None else f"{'none':>12}"

@@ -233,7 +233,9 @@ def write_figures(out_dir: str, report: dict) -> dict:
     return paths
 
 
-def _cell(value) -> str:
+def format_value(value) -> str:
+    """A report value as the report's tables print it: floats to 4 significant digits, None
+    (``median_moi_standing`` where no sample stands) as "none"."""
     return f"{value:.4g}" if isinstance(value, float) else "none" if value is None else str(value)
 
 
@@ -252,7 +254,7 @@ def report_markdown(summary: dict, report: dict, figures: dict) -> str:
              f"with {_parameters(report['models'], names)}.", "",
              "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for key in REPORT_KEYS:
-        lines.append(f"| {key} | " + " | ".join(_cell(summary[n][key]) for n in names) + " |")
+        lines.append(f"| {key} | " + " | ".join(format_value(summary[n][key]) for n in names) + " |")
     lines += ["", f"![MOI and Hover Penalty histograms]({figures['histograms']})", "",
               f"![The worst samples of each model]({figures['worst']})", ""]
     if "losses" in figures:
