@@ -25,7 +25,7 @@ CONFIGS = os.path.join(REPO, "configs")
 COMPILE_BOUND = True
 EXAMPLE = os.path.join(REPO, "tests", "data", "partnet_chair_example.json")
 
-from tiny_runs import FORK_STEP, metrics_rows, tiny_config as make_tiny_config  # noqa: E402
+from tiny_runs import FORK_STEP, SMOKE, TINY, metrics_rows, tiny_config as make_tiny_config  # noqa: E402
 
 
 def _one_line_error(capsys) -> str:
@@ -190,6 +190,7 @@ def test_config_file_errors_name_the_file_and_key(tmp_path, text, expected):
     ("train.batch_size=0", "'train.batch_size' must be at least 1"),
     ("model.encoder_init=xavier", "'model.encoder_init' must be one of he, torch"),
     ("train.kl_warmup_steps=-1", "'train.kl_warmup_steps' must be non-negative"),
+    ("train.kl_warmup_fraction=1.5", "'train.kl_warmup_fraction' must be in [0, 1] (0: off)"),
     ("model.posterior_logvar_init=-50", "'model.posterior_logvar_init' must be null or a number in [-20, 5]"),
     ("train.ema_decay=1", "'train.ema_decay' must be in [0, 1) (0: off)"),
 ])
@@ -855,6 +856,30 @@ def test_samples_of_a_seed_do_not_depend_on_float64_being_on(reference_run):
     finally:
         jax.config.update("jax_enable_x64", before)
     assert all(_same_shapes(a, b) for a, b in zip(single, double))
+
+
+def test_a_kl_warmup_fraction_caps_the_warmup_at_that_share_of_the_run(tiny_config, tmp_path, monkeypatch):
+    """``train.kl_warmup_fraction``: the warm-up is ``kl_warmup_steps`` or that share of the
+    planned steps, whichever is shorter, and the training's step is built with that length."""
+    from jaxstruct.train import loop
+
+    def warmup(steps, fraction, planned):
+        train = dataclasses.replace(tiny_config.train, kl_warmup_steps=steps, kl_warmup_fraction=fraction)
+        return loop.kl_warmup_length(dataclasses.replace(tiny_config, train=train), planned)
+
+    assert warmup(500, 0.3, 1900) == 500    # the quick chairs' 1900 steps: 570 > 500, unchanged
+    assert warmup(500, 0.3, 160) == 48      # the p8 chairs' 20 epochs
+    assert warmup(500, 0.3, 480) == 144     # ... and 60
+    assert warmup(500, 0.0, 160) == 500     # off: the configured steps
+    assert warmup(0, 0.3, 160) == 0         # no warm-up stays none (StructureNet's)
+    assert warmup(500, 0.3, 1) == 1         # at least one step
+    built = []
+    real = loop.step_functions
+    monkeypatch.setattr(loop, "step_functions", lambda *args: built.append(args[3]) or real(*args))
+    config = load_config(SMOKE, TINY + [f"data.dir={tiny_config.data.dir}", "train.kl_warmup_steps=500",
+                                                       "train.kl_warmup_fraction=0.3"])
+    loop._setup(config, str(tmp_path / "run"))  # 2 epochs of 5 batches: 10 planned steps
+    assert built == [3]
 
 
 def test_python_api_train_is_the_training_run(reference_run, tiny_config, tmp_path):

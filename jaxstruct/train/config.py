@@ -62,6 +62,9 @@ class TrainConfig:
     lr_final_fraction: float = 0.01    # cosine: the last step's learning rate over train.lr
     weight_decay: float = 0.0          # StructureNet defines 1e-5 but never passes it to Adam
     kl_warmup_steps: int = 0           # KL weight ramps 0 -> 1 over this many steps (0: StructureNet)
+    # > 0: ... or over this share of the run's planned steps where that is fewer, so that a
+    # short run's warm-up ends (README, "A warm-up scaled to the run"); 0: kl_warmup_steps always
+    kl_warmup_fraction: float = 0.0
     # > 0: the checkpoints also keep an exponential moving average of the parameters with this
     # decay a step, and sampling, reconstruction and the experiment use it (0: StructureNet's raw
     # parameters; README, "A parameter average")
@@ -435,6 +438,7 @@ def validate_config(config: RunConfig, source: str) -> None:
         (config.sample.prior in LATENT_PRIORS, "sample.prior", f"must be one of {', '.join(LATENT_PRIORS)}"),
         (train.weight_decay >= 0, "train.weight_decay", "must be non-negative"),
         (train.kl_warmup_steps >= 0, "train.kl_warmup_steps", "must be non-negative"),
+        (0 <= train.kl_warmup_fraction <= 1, "train.kl_warmup_fraction", "must be in [0, 1] (0: off)"),
         (0 <= train.ema_decay < 1, "train.ema_decay", "must be in [0, 1) (0: off)"),
         (config.model.encoder_init in INIT_SCHEMES, "model.encoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),
         (config.model.decoder_init in INIT_SCHEMES, "model.decoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),

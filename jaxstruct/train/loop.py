@@ -77,6 +77,15 @@ def schedule_settings(config: RunConfig, total_steps: int) -> tuple:
     return (t.lr, t.lr_decay_every, t.lr_decay_by, t.lr_schedule, total, t.lr_final_fraction)
 
 
+def kl_warmup_length(config: RunConfig, total_steps: int) -> int:
+    """The KL warm-up's length in steps for a run of ``total_steps`` updates: ``train.kl_warmup_steps``,
+    or ``train.kl_warmup_fraction`` of the run where that is shorter (at least one step)."""
+    t = config.train
+    if t.kl_warmup_fraction <= 0 or t.kl_warmup_steps == 0:
+        return t.kl_warmup_steps
+    return min(t.kl_warmup_steps, max(1, round(t.kl_warmup_fraction * int(total_steps))))
+
+
 def planned_steps(config: RunConfig, train: Prepared) -> int:
     """Optimizer steps the configured run makes: epochs of ``train``'s batches, capped by max_steps."""
     t = config.train
@@ -294,9 +303,10 @@ def _setup(config: RunConfig, run_dir: str) -> _Setup:
         raise TrainError(str(e)) from None
     t = config.train
     physics = physics_settings(config, train_trees)
-    schedule = schedule_settings(config, planned_steps(config, train))
+    total_steps = planned_steps(config, train)
+    schedule = schedule_settings(config, total_steps)
     optimizer, train_step, eval_step = step_functions(config.model, schedule, t.weight_decay,
-                                                      t.kl_warmup_steps, physics)
+                                                      kl_warmup_length(config, total_steps), physics)
     mesh = sharding.data_mesh()
     problem = sharding.check_batch_size(t.batch_size, mesh)
     if problem:
@@ -480,6 +490,7 @@ class _Run:
             "n_train": len(setup.train.trees), "n_val": len(setup.val.trees),
             "buckets": [{"size": b.size, "n_train": len(b.indices)} for b in setup.train.buckets],
             "skipped_updates": self.n_skipped, "resumed_from_step": resumed_step,
+            "kl_warmup_steps": kl_warmup_length(self.config, planned_steps(self.config, setup.train)),
             "final_train": self.last_train_row, "final_val": self.last_val_row, "checkpoint": checkpoint,
             "compile_s": {str(k): v for k, v in self.compile_s.items()},
             "steps_per_s": self.steps_timed / self.time_in_steps if timed else None,
