@@ -877,7 +877,7 @@ def test_a_kl_warmup_fraction_caps_the_warmup_at_that_share_of_the_run(tiny_conf
     real = loop.step_functions
     monkeypatch.setattr(loop, "step_functions", lambda *args: built.append(args[3]) or real(*args))
     config = load_config(SMOKE, TINY + [f"data.dir={tiny_config.data.dir}", "train.kl_warmup_steps=500",
-                                                       "train.kl_warmup_fraction=0.3"])
+                                        "train.kl_warmup_fraction=0.3"])
     loop._setup(config, str(tmp_path / "run"))  # 2 epochs of 5 batches: 10 planned steps
     assert built == [3]
 
