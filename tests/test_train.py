@@ -630,9 +630,11 @@ def test_run_directory_mistakes(reference_run, tiny_config):
 def test_parameter_average_follows_its_recurrence_leaves_training_alone_and_is_what_sampling_uses(
         reference_run, tiny_config, tmp_path):
     """``train.ema_decay``: a checkpoint every step shows the average's recurrence exactly
-    (``ema_k = d ema_(k-1) + (1 - d) params_k`` from ``ema_0 = params_0``); the parameters are the
-    reference run's bit for bit; a killed and resumed run ends with the same average; the loaded
-    model samples with the average unless asked for the trained parameters."""
+    (debiased, the default: ``ema_k = sum_j (1 - d) d^(k-j) params_j / (1 - d^k)``, the trained
+    parameters alone; ``train.ema_debias=false``: ``ema_k = d ema_(k-1) + (1 - d) params_k`` from
+    ``ema_0 = params_0``); the parameters are the reference run's bit for bit; a killed and resumed
+    run ends with the same average; the loaded model samples with the average unless asked for the
+    trained parameters."""
     from dataclasses import replace
 
     import jax
@@ -649,13 +651,22 @@ def test_parameter_average_follows_its_recurrence_leaves_training_alone_and_is_w
     train(every_step, run_dir)
     states = [ckpt.load_pytree(path)[0] for _, path in ckpt.list_checkpoints(run_dir)]
     assert [int(s["step"]) for s in states] == list(range(1, 11))
-    initial = init_train_state(jax.random.key(config.train.seed), config.model, make_optimizer()).params
-    expected = jax.tree.map(lambda p: np.asarray(p, np.float64), initial)
-    for state in states:
-        expected = jax.tree.map(lambda e, p: decay * e + (1 - decay) * np.asarray(p, np.float64),
-                                expected, state["params"])
+    trained = [jax.tree.map(lambda p: np.asarray(p, np.float64), s["params"]) for s in states]
+    for k, state in enumerate(states, start=1):
+        weights = [(1 - decay) * decay ** (k - j) / (1 - decay ** k) for j in range(1, k + 1)]
+        expected = jax.tree.map(lambda *ps: sum(w * p for w, p in zip(weights, ps)), *trained[:k])
         for e, a in zip(jax.tree.leaves(expected), jax.tree.leaves(state["ema_params"])):
             np.testing.assert_allclose(a, e, rtol=1e-5, atol=1e-6)
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(states[0]["ema_params"]),
+                                                    jax.tree.leaves(states[0]["params"])))
+    biased_dir = str(tmp_path / "ema_biased")
+    train(replace(config, train=replace(config.train, ema_debias=False)), biased_dir)
+    expected = jax.tree.map(lambda p: np.asarray(p, np.float64), init_train_state(
+        jax.random.key(config.train.seed), config.model, make_optimizer()).params)
+    for params in trained:
+        expected = jax.tree.map(lambda e, p: decay * e + (1 - decay) * p, expected, params)
+    for e, a in zip(jax.tree.leaves(expected), jax.tree.leaves(_final_state(biased_dir)["ema_params"])):
+        np.testing.assert_allclose(a, e, rtol=1e-5, atol=1e-6)
     final = states[-1]
     reference = _final_state(reference_run[0])
     assert _leaves_equal({k: final[k] for k in reference}, reference)  # the average does not steer training

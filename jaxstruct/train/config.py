@@ -69,6 +69,10 @@ class TrainConfig:
     # decay a step, and sampling, reconstruction and the experiment use it (0: StructureNet's raw
     # parameters; README, "A parameter average")
     ema_decay: float = 0.0
+    # the average as Adam's moments are: from zero, divided by 1 - decay^k after k steps, so it
+    # holds only trained parameters from the first step on (false: from the initial parameters,
+    # which keep decay^k of its weight: 20 % after 160 steps at 0.99; README, "A parameter average")
+    ema_debias: bool = True
     checkpoint_every: int = 500        # optimizer steps between checkpoints (and one at the end)
     keep_checkpoints: int = 5          # newest checkpoints kept; 0 keeps all
     log_every: int = 10                # optimizer steps per metrics.csv row (means over the interval)

@@ -460,13 +460,15 @@ class _Run:
 
     def _step(self, batch):
         """The jitted train step, then the parameter average's step (``train.ema_decay``)."""
-        from jaxstruct.train.step import ema_update
+        from jaxstruct.train.step import ema_decay_at, ema_update
 
         average = self.state.ema_params
         if average is None:
             return self.setup.train_step(self.state, batch)
+        t = self.config.train
+        decay = ema_decay_at(t.ema_decay, self.step + 1, t.ema_debias)
         state, metrics = self.setup.train_step(self.state._replace(ema_params=None), batch)
-        return state._replace(ema_params=ema_update(average, state.params, self.config.train.ema_decay)), metrics
+        return state._replace(ema_params=ema_update(average, state.params, decay)), metrics
 
     def validate(self) -> None:
         t = self.config.train

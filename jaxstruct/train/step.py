@@ -67,6 +67,19 @@ def init_train_state(key: jax.Array, config: ModelConfig, optimizer: optax.Gradi
                       ema_params=jax.tree.map(jnp.array, params) if ema else None)
 
 
+def ema_decay_at(decay: float, updates: int, debias: bool = True) -> float:
+    """The decay of the parameter average's ``updates``-th step (1, 2, ...). Debiased, it is
+    ``decay (1 - decay^(k-1)) / (1 - decay^k)``: the recurrence then gives what an average from
+    zero divided by ``1 - decay^k`` gives (optax's ``ema(debias=True)``), the trained parameters
+    alone, the first step's weighted 1 after one step; otherwise ``decay`` itself. Past about
+    1300 steps at 0.99 the two round to the same float32."""
+    if not debias:
+        return decay
+    if updates < 1:
+        raise ValueError(f"the average's step count starts at 1 (got {updates})")
+    return decay * (1.0 - decay ** (updates - 1)) / (1.0 - decay ** updates)
+
+
 @jax.jit
 def ema_update(average, params, decay):
     """``decay * average + (1 - decay) * params``, leaf by leaf (in each leaf's dtype): one step of
