@@ -17,6 +17,8 @@ from __future__ import annotations
 import json
 import time
 
+from jaxstruct.machine import describe as describe_machine
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("--sizes", default="8,16,32,64", help="approximate leaf counts")
@@ -112,7 +114,7 @@ def run(args) -> int:
             row["speedup_no_grad_with_host"] = row["seed_ms"] / row["ours_no_grad_with_host_ms"]
             row["seed_minus_ours_moi_max"] = float(max(gaps))
         rows.append(row)
-    summary = {"rows": rows, "device": jax.devices()[0].device_kind}
+    summary = {"rows": rows, "device": jax.devices()[0].device_kind, "machine": describe_machine()}
     if len(rows) >= 2:  # a growth exponent needs two sizes
         parts = [r["mean_parts"] for r in rows]
         summary["ours_growth_exponent"] = _fit_exponent(parts, [r["ours_device_ms"] for r in rows])

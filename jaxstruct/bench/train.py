@@ -21,6 +21,8 @@ import os
 import tempfile
 import time
 
+from jaxstruct.machine import describe as describe_machine
+
 PYTORCH_SHAPES_PER_S = 3.0      # recorded: StructureNet train_box.py on this machine (not measured in-run)
 TARGET_SHAPES_PER_S = 90.0      # the goal, 30x the baseline
 REFERENCE_NODES, REFERENCE_EDGES = 13, 40
@@ -115,7 +117,7 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
     return {
         "benchmark": "train_step",
         "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
-        "cpu_count": os.cpu_count(),
+        "cpu_count": os.cpu_count(), "machine": describe_machine(),
         "batch_size": batch_size, "feature_size": feature_size, "timed_steps": steps,
         "distinct_chairs": len(chairs),
         "mean_nodes": float(np.mean([count_nodes(t) for t in chairs])),
@@ -244,7 +246,8 @@ def measure_physics(batch_size: int = 32, feature_size: int = 256, steps: int = 
     device = jax.devices()[0]
     return {
         "benchmark": "train_step_physics", "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
-        "cpu_count": os.cpu_count(), "batch_size": batch_size, "feature_size": feature_size, "timed_steps": steps,
+        "cpu_count": os.cpu_count(), "machine": describe_machine(),
+        "batch_size": batch_size, "feature_size": feature_size, "timed_steps": steps,
         "decoding": decoding, "solver_start": solver_start, "decode_caps": list(caps) if caps else "model", "pretrain_steps": pretrain_steps, "max_parts": max_parts,
         "max_vertices": settings.max_vertices, "physics_precision": "float64", "model_precision": "float32",
         "scored_shapes": int(include.sum()), "rows": int(len(include)),

@@ -33,6 +33,7 @@ from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
+from jaxstruct.machine import describe as describe_machine
 from jaxstruct.train import checkpoint as ckpt
 from jaxstruct.train import input_pipeline as pipeline
 from jaxstruct.train.input_pipeline import Prepared, assemble_batch, base_spec, encode_split
@@ -498,6 +499,7 @@ class _Run:
             "steps_per_s": self.steps_timed / self.time_in_steps if timed else None,
             "shapes_per_s": self.steps_timed * t.batch_size / self.time_in_steps if timed else None,
             "wall_s": time.perf_counter() - self.started,
+            "machine": describe_machine(),
         }
 
 
