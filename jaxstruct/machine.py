@@ -34,15 +34,20 @@ def cpu_description(cpuinfo: str) -> dict:
 def describe() -> dict:
     """The JAX and jaxlib versions, the default device and the CPU (``cpu_description``), as plain
     JSON values."""
-    import jax
-    import jaxlib
+    from importlib.metadata import PackageNotFoundError, version
 
+    import jax
+
+    try:
+        jaxlib = version("jaxlib")  # the distribution's metadata: jaxlib is jax's, not ours to import
+    except PackageNotFoundError:
+        jaxlib = None
     device = jax.devices()[0]
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
             cpu = cpu_description(f.read())
     except OSError:
         cpu = cpu_description("")
-    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "python": platform.python_version(),
+    return {"jax": jax.__version__, "jaxlib": jaxlib, "python": platform.python_version(),
             "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
             "device_count": jax.device_count(), "cpu_count": os.cpu_count(), **cpu}

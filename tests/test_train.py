@@ -446,11 +446,12 @@ def test_training_run_writes_config_checkpoints_and_summary(reference_run, tiny_
     with open(os.path.join(run_dir, "summary.json")) as f:
         written = json.load(f)
     assert written["steps"] == 10
+    from importlib.metadata import version
+
     import jax
-    import jaxlib
 
     machine = written["machine"]  # what a rerun's rounding depends on
-    assert (machine["jax"], machine["jaxlib"]) == (jax.__version__, jaxlib.__version__)
+    assert (machine["jax"], machine["jaxlib"]) == (jax.__version__, version("jaxlib"))
     assert machine["device"] == f"cpu:{jax.devices()[0].device_kind}" and machine["cpu_count"] == os.cpu_count()
     assert np.isfinite(summary["final_train"]["total"]) and np.isfinite(summary["final_val"]["total"])
     meta = ckpt.read_metadata(summary["checkpoint"])
