@@ -72,7 +72,7 @@ def ema_decay_at(decay: float, updates: int, debias: bool = True) -> float:
     ``decay (1 - decay^(k-1)) / (1 - decay^k)``: the recurrence then gives what an average from
     zero divided by ``1 - decay^k`` gives (optax's ``ema(debias=True)``), the trained parameters
     alone, the first step's weighted 1 after one step; otherwise ``decay`` itself. Past about
-    1300 steps at 0.99 the two round to the same float32."""
+    1400 steps at 0.99 the two round to the same float32."""
     if not debias:
         return decay
     if updates < 1:
