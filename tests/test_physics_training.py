@@ -14,6 +14,7 @@ from jaxstruct.data.semantics import load_semantics
 from jaxstruct.data.synth import generate_chair, shape_rng
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
+from jaxstruct.physics.moi import TENSION_FLOOR
 from jaxstruct.physics.system import UNIT_BOX
 from jaxstruct.shape import count_nodes, leaf_boxes
 from jaxstruct.train import physics_loss as pl
@@ -444,7 +445,7 @@ def test_tension_loss_is_the_tension_share_and_keeps_its_pull_where_the_moi_fade
     (value, _), grad = tension_term(boxes)
     moi, weight = float(metrics["moi"]), 0.2 * 1.0 * 0.2 + 0.3 * 0.1 * 0.1
     assert 1e-6 < moi < 1e-4 and float(moi_value) == pytest.approx(moi, rel=1e-6)
-    assert float(value) == pytest.approx(np.sqrt(moi) / weight - pl.TENSION_FLOOR, rel=1e-6)
+    assert float(value) == pytest.approx(np.sqrt(moi) / weight - TENSION_FLOOR, rel=1e-6)
     assert 0.05 < float(value) < 0.1
     gain = 1 / (2 * weight * np.sqrt(moi))
     assert gain > 1000

@@ -1,5 +1,6 @@
 """Shape repair (``jaxstruct.physics.repair``, ``jaxstruct repair``): three broken versions of the
-real PartNet chair become feasible with small changes, checked against scipy's exact QP."""
+real PartNet chair, and two samples of a physics-trained model that the first repair could not
+mend, become feasible with small changes, checked against scipy's exact QP."""
 
 from __future__ import annotations
 
@@ -72,6 +73,28 @@ def test_broken_chairs_are_repaired_with_small_changes(name):
     np.testing.assert_allclose(result.after.moi, after.moi, atol=1e-12)
     assert 0 < result.max_displacement <= largest_change
     np.testing.assert_array_equal(result.boxes[:, 6:], boxes[:, 6:])  # orientations kept
+
+
+# samples of the physics model of the README's experiment (stop 40, aggregate prior, seed 0, objects
+# 1 and 2) that stood but carried tension. The first repair left both infeasible: on the first the
+# MOI / W0^2 term's gradient faded with the tension (300 steps, MOI 2.5e-7 -> 1.0e-7); on the
+# second the line search met an interface appearing within reach, where J jumps (9 steps, MOI
+# 1.9e-5 -> 7.3e-6). Bounds: the corner displacements measured (0.013, 0.070) with a margin.
+SAMPLES = {"physics_sample_side_tension": 0.03, "physics_sample_reach_edge": 0.09}
+
+
+@pytest.mark.parametrize("name", sorted(SAMPLES))
+def test_generated_samples_that_carry_tension_are_repaired(name):
+    shape = load_shape(os.path.join(os.path.dirname(__file__), "data", name + ".json"))
+    boxes = leaf_boxes(shape)
+    before, reference = exact_reference(boxes)
+    assert before.grounded.all() and reference.moi > 1e-7  # it stands, but on tension
+    result = js.repair(shape)
+    assert result.feasible
+    after, reference = exact_reference(result.boxes)
+    assert reference.success and reference.moi < 1e-9 and after.moi < 1e-9 and after.grounded.all()
+    assert 0 < result.max_displacement <= SAMPLES[name]
+    np.testing.assert_array_equal(result.boxes[:, 6:], boxes[:, 6:])
 
 
 def test_a_feasible_chair_is_left_as_it_is_and_a_shape_comes_back_as_a_shape():

@@ -26,6 +26,8 @@ from jaxstruct.physics.system import BridgeSlots, ContactStructure, force_system
 
 # a vertex carrying more compression than this times the total weight holds its gap's parts up
 LOADED = 1e-6
+# ``tension_share``: the share of the weight below which the term is quadratic (finite at MOI 0)
+TENSION_FLOOR = 1e-6
 
 
 class PhysicsConfig(NamedTuple):
@@ -73,6 +75,15 @@ def hover_penalty(centroids: jnp.ndarray, part_mask: jnp.ndarray, grounded: jnp.
     nearest = jnp.min(to_grounded, axis=1)
     hovering = part_mask & ~grounded
     return jnp.sum(jnp.where(hovering & jnp.isfinite(nearest), nearest, 0.0))
+
+
+def tension_share(moi: jnp.ndarray, weight: jnp.ndarray) -> jnp.ndarray:
+    """sqrt(MOI) / W, the tension force's norm as a share of the weight W (any matching shapes):
+    dimensionless, and its gradient, t · dt / |t| / W, keeps its size as the tension t fades (the
+    MOI's, 2 t · dt, does not), down to ``TENSION_FLOOR``, below which it turns quadratic so that
+    it is finite where MOI = 0."""
+    share2 = jnp.maximum(moi, 0.0) / weight**2
+    return jnp.sqrt(share2 + TENSION_FLOOR**2) - TENSION_FLOOR
 
 
 def gap_penalty(boxes: jnp.ndarray, structure: ContactStructure, compression: jnp.ndarray,

@@ -3,7 +3,7 @@
 ``repair_boxes(boxes)`` runs gradient descent on the leaves' centres and sizes (their axes are
 kept) on::
 
-    J = w_moi MOI / W0^2 + w_hp HP / L0 + w_gap sum_{v loaded} ((gap_v - tol_v)_+ / L0)^2
+    J = w_moi sqrt(MOI) / W0 + w_hp HP / L0 + w_gap sum_{v loaded} ((gap_v - tol_v)_+ / L0)^2
         + proximity sum_p (|dc_p|^2 + |ds_p|^2) / L0^2
 
 W0, L0: the input's total weight and length scale (``solver.problem.scales``), so J has no units.
@@ -21,6 +21,21 @@ light parts move before heavy ones (an arm drops onto the seat rather than the s
 it); each step moves one box parameter by at most ``step`` L0 (a backtracking line search on J).
 The verdict, and the stop, is the ordinary physics (``PhysicsConfig()``: the exact MOI and the
 standard tolerances): feasible when MOI <= ``moi_tol`` and no part hovers.
+
+Three things make this work on generated shapes, not only on a chair broken one way (README,
+"Repair": 6 of 85 infeasible samples repaired before them):
+- The tension enters as its share of the weight, sqrt(MOI) / W0 (``moi.tension_share``), whose
+  gradient keeps its size as the tension fades; MOI / W0^2's fades with it, and the descent crawled
+  at MOI 1e-7 for hundreds of steps.
+- Each line search holds the contact structure of the point it starts from (which planes make
+  which vertex): J on one structure is smooth in the boxes. Recomputed at every trial point, J
+  jumps where an interface appears within reach (its loaded gaps enter the gap term at their
+  largest), and the descent stopped at the first such edge. The structure is recomputed at each
+  accepted point, and the point with the best verdict is returned.
+- The reach physics polishes to the exact optimum and allows ``solver_steps`` Newton steps: the
+  relaxed solve stopped at 100 steps is noisy on near-feasible shapes (J changing by 1e-2 for a
+  1e-6 move), and the compressions that say which vertices are loaded with it.
+Sizes at their lower bound whose gradient points down are held (a projected gradient).
 """
 
 from __future__ import annotations
@@ -33,10 +48,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.geometry.interfaces import compute_interfaces
-from jaxstruct.physics.moi import PhysicsConfig, gap_penalty, shape_physics
+from jaxstruct.physics.moi import PhysicsConfig, gap_penalty, shape_physics, tension_share
 from jaxstruct.physics.pipeline import ShapeScore, bucket_for, score_shapes
 from jaxstruct.physics.solver.problem import scales
-from jaxstruct.physics.system import pad_boxes, pad_structure
+from jaxstruct.physics.system import ContactStructure, pad_boxes, pad_structure
 
 
 class RepairConfig(NamedTuple):
@@ -52,6 +67,7 @@ class RepairConfig(NamedTuple):
     max_iters: int = 300
     min_size: float = 0.2                # sizes stay above this fraction of their input
     moi_tol: float = 1e-9                # feasible: exact MOI at most this and nothing hovering
+    solver_steps: int = 300              # the reach physics' relaxed Newton steps (``Relaxation.max_steps``)
     physics: PhysicsConfig = PhysicsConfig()  # the verdict's physics (``jaxstruct moi``'s)
 
 
@@ -80,7 +96,8 @@ def corner_displacement(before: np.ndarray, after: np.ndarray) -> float:
 
 def _reach_physics(config: RepairConfig) -> PhysicsConfig:
     contact = config.physics.contact._replace(contact_tol=config.reach, ground_tol=config.reach)
-    return config.physics._replace(contact=contact, exact=False)
+    relax = config.physics.relax._replace(max_steps=config.solver_steps)
+    return config.physics._replace(contact=contact, relax=relax, exact=True)
 
 
 @functools.cache
@@ -93,7 +110,7 @@ def _objective(config: RepairConfig):
         result = shape_physics(boxes, structure, physics)
         gaps = gap_penalty(boxes, structure, result.compression, physics.contact, verdict, weight, length)
         moved = jnp.where(structure.part_mask[:, None], params - start, 0.0) / length
-        return (config.w_moi * result.moi / weight**2 + config.w_hp * result.hover_penalty / length
+        return (config.w_moi * tension_share(result.moi, weight) + config.w_hp * result.hover_penalty / length
                 + config.w_gap * gaps + config.proximity * jnp.sum(moved**2))
 
     return jax.jit(jax.value_and_grad(objective))
@@ -101,6 +118,7 @@ def _objective(config: RepairConfig):
 
 class _Point(NamedTuple):
     params: np.ndarray                   # (P, 6) centres and sizes
+    structure: ContactStructure          # the contact structure found at params, J's
     value: float
     grad: np.ndarray                     # (P, 6)
 
@@ -126,20 +144,27 @@ def repair_boxes(boxes: np.ndarray, config: RepairConfig = RepairConfig(),
     def leaves(params: np.ndarray) -> np.ndarray:
         return np.concatenate([params[:n_parts], boxes[:, 6:]], axis=1)
 
-    def evaluate(params: np.ndarray) -> _Point:
+    def structure_at(params: np.ndarray) -> ContactStructure:
         interfaces = compute_interfaces(leaves(params), reach_contact)
         bucket = bucket_for(n_parts, len(interfaces.vert_iface))
-        structure = jax.tree.map(jnp.asarray, pad_structure(interfaces, bucket_parts, bucket.n_verts))
+        return jax.tree.map(jnp.asarray, pad_structure(interfaces, bucket_parts, bucket.n_verts))
+
+    def evaluate(params: np.ndarray, structure: ContactStructure) -> _Point:
         value, grad = fn(jnp.asarray(params), axes, structure, jnp.asarray(start), weight, length)
-        return _Point(params, float(value), np.asarray(grad))
+        return _Point(params, structure, float(value), np.asarray(grad))
 
     def verdict(params: np.ndarray) -> ShapeScore:
         return score_shapes([leaves(params)], config.physics, labels_list=[list(labels)] if labels else None)[0]
 
+    def rank(score: ShapeScore) -> tuple[int, float]:
+        return int(np.sum(~score.grounded)), float(score.moi)
+
     before = verdict(start)
-    point, score, step, iterations = evaluate(start), before, config.step * length, 0
+    point, score, step, iterations = evaluate(start, structure_at(start)), before, config.step * length, 0
+    best = (rank(before), start, before)
     while not is_feasible(score, config.moi_tol) and iterations < config.max_iters:
         g = inverse_mass * point.grad
+        g[:n_parts, 3:6] *= ~((point.params[:n_parts, 3:6] <= min_sizes) & (g[:n_parts, 3:6] > 0))
         scale = np.max(np.abs(g))
         if not np.isfinite(scale) or scale == 0:
             break
@@ -148,14 +173,18 @@ def repair_boxes(boxes: np.ndarray, config: RepairConfig = RepairConfig(),
         while step >= config.min_step * length:
             params = point.params + step * direction
             params[:n_parts, 3:6] = np.maximum(params[:n_parts, 3:6], min_sizes)
-            trial = evaluate(params)
+            trial = evaluate(params, point.structure)
             if trial.value < point.value:
                 break
             step, trial = step / 2, None
         if trial is None:
             break
-        point, step, iterations = trial, min(2 * step, config.step * length), iterations + 1
+        point = evaluate(trial.params, structure_at(trial.params))
+        step, iterations = min(2 * step, config.step * length), iterations + 1
         score = verdict(point.params)
-    repaired = leaves(point.params)
+        if rank(score) < best[0]:
+            best = (rank(score), point.params, score)
+    _, params, score = best
+    repaired = leaves(params)
     return RepairResult(boxes=repaired, before=before, after=score, feasible=is_feasible(score, config.moi_tol),
                         iterations=iterations, max_displacement=corner_displacement(boxes, repaired))

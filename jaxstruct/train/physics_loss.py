@@ -98,7 +98,8 @@ from jaxstruct.geometry.interfaces import (ContactConfig, HoverBridges, compute_
 from jaxstruct.model import vae
 from jaxstruct.model.config import ModelConfig
 from jaxstruct.model.decoder import DecodedBatch
-from jaxstruct.physics.moi import PhysicsConfig, PhysicsResult, batch_physics, gap_penalty, hover_gap_penalty
+from jaxstruct.physics.moi import (PhysicsConfig, PhysicsResult, batch_physics, gap_penalty, hover_gap_penalty,
+                                  tension_share)
 from jaxstruct.physics.pipeline import bucket_for
 from jaxstruct.physics.solver import BatchSchedule
 from jaxstruct.physics.solver.problem import scales
@@ -108,7 +109,6 @@ DECODINGS = ("teacher_forced", "posterior", "prior", "both")
 HOST_MODES = ("callback", "prepass")
 DECODE_CAPS = ("data", "model")  # the run config's physics.decode_caps
 MOI_LOSSES = ("moi", "tension")  # the run config's physics.moi_loss (``moi_loss_values``)
-TENSION_FLOOR = 1e-6  # ``moi_loss="tension"``: the share below which the term is quadratic (finite at MOI 0)
 MAX_PARTS = 64
 
 
@@ -389,13 +389,13 @@ def moi_loss_values(moi: jax.Array, boxes: jax.Array, part_mask: jax.Array, kind
     gets a pull 30x weaker than one carrying 100 %.
     ``"tension"``: sqrt(MOI) / W, the tension force's norm as a share of the shape's weight W
     (held, as the gap terms' scales), dimensionless: its gradient, t · dt / |t| / W, keeps its size
-    down to ``TENSION_FLOOR``, below which it is quadratic, so it is finite where MOI = 0.
+    down to ``physics.moi.TENSION_FLOOR``, below which it is quadratic, so it is finite where MOI = 0
+    (``physics.moi.tension_share``).
     """
     if kind == "moi":
         return moi
     weight = jax.vmap(lambda b, m: _held_scales(b, m)[0])(boxes, part_mask)
-    share2 = jnp.maximum(moi, 0.0) / weight**2
-    return jnp.sqrt(share2 + TENSION_FLOOR**2) - TENSION_FLOOR
+    return tension_share(moi, weight)
 
 
 def _mean(values: jax.Array, include: jax.Array) -> jax.Array:
