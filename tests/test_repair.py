@@ -141,3 +141,23 @@ def test_cli_repairs_each_file_keeps_the_tree_and_reports_a_bad_one(tmp_path, ca
     lines = captured.out.strip().splitlines()
     assert len(lines) == 2 and all("feasible" in line and "NOT" not in line for line in lines)
     assert "hovering parts 1 -> 0" in lines[1]
+
+
+def test_the_experiments_repair_pass_counts_and_scores_the_repaired_samples():
+    from jaxstruct.eval.physics_experiment import REPAIR_KEYS, REPORT_KEYS, report_markdown, repair_samples
+    from jaxstruct.shape import replace_leaf_boxes
+
+    sample = load_shape(os.path.join(os.path.dirname(__file__), "data", "physics_sample_side_tension.json"))
+    samples = [chair(), replace_leaf_boxes(chair(), short_leg()), sample]
+    repaired, scores = repair_samples(samples, [chair()])
+    assert scores["feasible"] == [True, True, True] and scores["feasible_samples"] == 3
+    assert scores["repaired_samples"] == 2 and scores["iterations"][0] == 0  # the chair stood already
+    assert scores["hovering_samples"] == 0 and max(scores["moi"]) < 1e-9
+    assert scores["displacement"][0] == 0.0 and scores["max_displacement"] == max(scores["displacement"]) > 0
+    assert scores["median_displacement"] == pytest.approx(float(np.median(scores["displacement"][1:])))
+    assert scores["coverage"] == 1.0 and scores["mmd"] >= 0  # the chair itself is among the samples
+    np.testing.assert_array_equal(leaf_boxes(repaired[0]), leaf_boxes(chair()))
+    summary = {"baseline": {**{k: 0.0 for k in REPORT_KEYS}, "repaired": {k: scores[k] for k in REPAIR_KEYS}}}
+    details = {"config": "c.yaml", "seed": 0, "models": {"baseline": {"n_test": 1, "sample_prior": "aggregate"}}}
+    text = report_markdown(summary, details, {"histograms": "h.png", "worst": "w.png"})
+    assert "| repaired | baseline |" in text and "| feasible_samples | 3 |" in text and "| repaired_samples | 2 |" in text

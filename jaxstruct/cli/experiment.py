@@ -19,6 +19,8 @@ def register(sub) -> None:
     e.add_argument("--out", required=True, metavar="DIR", help="output directory")
     e.add_argument("--samples", type=int, default=None, help="samples a model (default: as many as the test shapes)")
     e.add_argument("--seed", type=int, default=0, help="seed of the sampled latents (default 0)")
+    e.add_argument("--repair", action="store_true",
+                   help="also repair each model's samples (jaxstruct repair) into DIR/MODEL/repaired/ and score them")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
     e.add_argument("overrides", nargs="*", metavar="section.key=value", help="config overrides for both models")
     e.set_defaults(handler=run)
@@ -27,7 +29,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from jaxstruct.cli import UsageError
     from jaxstruct.cli.train import check_overrides, load_run_config, run_training
-    from jaxstruct.eval.physics_experiment import MODELS, REPORT_KEYS, format_value, run_experiment
+    from jaxstruct.eval.physics_experiment import MODELS, REPAIR_KEYS, REPORT_KEYS, format_value, run_experiment
     from jaxstruct.train.config import resolve_config_path
     from jaxstruct.train.input_pipeline import DataError
     from jaxstruct.train.loop import TrainingInterrupted
@@ -37,15 +39,20 @@ def run(args) -> int:
         raise UsageError(f"--samples must be at least 1 (got {args.samples})")
     config = load_run_config(resolve_config_path(args.config), args.overrides, args.no_progress)
     try:
-        report = run_experiment(config, args.out, n_samples=args.samples, seed=args.seed, train=run_training)
+        report = run_experiment(config, args.out, n_samples=args.samples, seed=args.seed, train=run_training,
+                                repair=args.repair)
     except TrainingInterrupted as e:
         print(f"jaxstruct experiment: {e}", file=sys.stderr)
         return 130
     except DataError as e:
         raise UsageError(str(e)) from None
-    width = max(len(k) for k in REPORT_KEYS)
+    width = max(len(k) for k in REPORT_KEYS + REPAIR_KEYS)
     print(f"{'':{width}}  {'baseline':>12} {'physics':>12}")
     for key in REPORT_KEYS:
         print(f"{key:{width}}  " + " ".join(f"{format_value(report[name][key]):>12}" for name in MODELS))
+    if args.repair:
+        print("repaired:")
+        for key in REPAIR_KEYS:
+            print(f"{key:{width}}  " + " ".join(f"{format_value(report[name]['repaired'][key]):>12}" for name in MODELS))
     print(f"report: {args.out}/report.md")
     return 0

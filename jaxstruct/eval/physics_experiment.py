@@ -4,8 +4,9 @@ both scored with MOI and Hover Penalty, reconstruction and generation metrics.
 
     run_experiment(config, out_dir) -> report dict
 
-writes ``out_dir/{baseline,physics}/`` (each a run directory with ``samples/``),
-``report.json``, ``report.md`` and the figures it links (``*.png``).
+writes ``out_dir/{baseline,physics}/`` (each a run directory with ``samples/``, and with
+``repair=True`` its samples repaired, ``jaxstruct.repair``, in ``repaired/``), ``report.json``,
+``report.md`` and the figures it links (``*.png``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ import numpy as np
 MODELS = ("baseline", "physics")
 REPORT_KEYS = ("hovering_samples", "n_samples", "median_moi", "median_moi_standing", "mean_moi", "mean_hover_penalty",
                "recon_chamfer", "coverage", "mmd", "train_seconds")
+# with ``repair=True``, per model under "repaired": the repaired samples scored as the samples are
+REPAIR_KEYS = ("feasible_samples", "repaired_samples", "hovering_samples", "median_moi", "mean_moi", "coverage", "mmd",
+               "median_displacement", "max_displacement", "repair_seconds")
 WORST_SHOWN = 4
 
 
@@ -54,10 +58,43 @@ def sample_physics(samples) -> dict:
             "mean_hover_penalty": float(np.mean(hover))}
 
 
-def score_model(run_dir: str, n_samples: int | None, seed: int, prior: str | None = None) -> dict:
+def repair_samples(samples, tests) -> tuple[list, dict]:
+    """Each sample repaired (``jaxstruct.repair``, its defaults) and the repaired set scored like
+    the samples (MOI, HP, coverage and MMD on ``tests``): (repaired shapes, the scores with
+    ``REPAIR_KEYS``: ``feasible_samples`` feasible after, ``repaired_samples`` of those infeasible
+    before, the largest corner displacement's median over the samples repaired and its maximum over
+    all; per-sample lists under ``feasible``, ``displacement``, ``iterations``)."""
+    import time
+
+    from jaxstruct import api
+    from jaxstruct.eval.metrics import generation_scores
+
+    results, start = [], time.perf_counter()
+    for shape in samples:
+        results.append(api.repair(shape))
+    seconds = time.perf_counter() - start
+    repaired = [r.shape for r in results]
+    feasible = [bool(r.feasible) for r in results]
+    changed = [r.iterations > 0 for r in results]
+    displacement = [float(r.max_displacement) for r in results]
+    fixed = [d for d, ok, moved in zip(displacement, feasible, changed) if ok and moved]
+    gen = generation_scores(repaired, tests)
+    physics = sample_physics(repaired)
+    scores = {"feasible_samples": sum(feasible), "repaired_samples": sum(ok and moved for ok, moved in zip(feasible, changed)),
+              "hovering_samples": physics["hovering_samples"], "median_moi": physics["median_moi"],
+              "mean_moi": physics["mean_moi"], "coverage": gen["coverage"], "mmd": gen["mmd"],
+              "median_displacement": float(np.median(fixed)) if fixed else None,
+              "max_displacement": max(displacement, default=0.0), "repair_seconds": seconds,
+              "feasible": feasible, "displacement": displacement, "iterations": [int(r.iterations) for r in results],
+              "moi": physics["moi"]}
+    return repaired, scores
+
+
+def score_model(run_dir: str, n_samples: int | None, seed: int, prior: str | None = None, repair: bool = False) -> dict:
     """Samples (written to ``run_dir/samples``) drawn with ``seed`` from ``prior`` (None: the
     run's ``sample.prior``), their physics, reconstruction and generation scores on the run's test
-    split. ``n_samples`` None: as many as the test shapes."""
+    split. ``n_samples`` None: as many as the test shapes. ``repair``: also the samples repaired
+    (``repair_samples``, written to ``run_dir/repaired``), under "repaired"."""
     from jaxstruct import api
     from jaxstruct.cli.sample import write_shapes
     from jaxstruct.eval.metrics import generation_scores, mean_scores, reconstruction_scores
@@ -74,9 +111,13 @@ def score_model(run_dir: str, n_samples: int | None, seed: int, prior: str | Non
     gen = generation_scores(samples, tests)
     with open(os.path.join(run_dir, "summary.json"), encoding="utf-8") as f:
         train_seconds = float(json.load(f)["wall_s"]) + forked_seconds(run_dir)
-    return {**sample_physics(samples), "recon_chamfer": recon["chamfer"], "coverage": gen["coverage"],
-            "mmd": gen["mmd"], "train_seconds": train_seconds, "n_test": len(tests),
-            "sample_prior": prior, "steps": model.step, "averaged": model.averaged}
+    scores = {**sample_physics(samples), "recon_chamfer": recon["chamfer"], "coverage": gen["coverage"],
+              "mmd": gen["mmd"], "train_seconds": train_seconds, "n_test": len(tests),
+              "sample_prior": prior, "steps": model.step, "averaged": model.averaged}
+    if repair:
+        repaired, scores["repaired"] = repair_samples(samples, tests)
+        write_shapes(os.path.join(run_dir, "repaired"), [f"object-{i:04d}.json" for i in range(n)], repaired)
+    return scores
 
 
 def physics_curves(run_dir: str) -> dict:
@@ -161,9 +202,11 @@ def forked_seconds(run_dir: str) -> float:
         return 0.0
 
 
-def run_experiment(config, out_dir: str, n_samples: int | None = None, seed: int = 0, train=None) -> dict:
+def run_experiment(config, out_dir: str, n_samples: int | None = None, seed: int = 0, train=None,
+                   repair: bool = False) -> dict:
     """Train (or resume) both models under ``out_dir`` and write the report; returns report.json's
-    content. ``train``: the training function (``jaxstruct.train.loop.train``)."""
+    content. ``train``: the training function (``jaxstruct.train.loop.train``). ``repair``: each
+    model's samples also repaired and scored (``repair_samples``; report.json's "repaired")."""
     if train is None:
         from jaxstruct.train.loop import train
     os.makedirs(out_dir, exist_ok=True)
@@ -174,10 +217,13 @@ def run_experiment(config, out_dir: str, n_samples: int | None = None, seed: int
             if name == "physics":
                 fork_from_baseline(os.path.join(out_dir, "baseline"), run_dir, model_config)
             train(model_config, run_dir, resume=os.path.exists(os.path.join(run_dir, "config.yaml")))
-        report["models"][name] = score_model(run_dir, n_samples, seed, prior=config.sample.prior)
+        report["models"][name] = score_model(run_dir, n_samples, seed, prior=config.sample.prior, repair=repair)
     report["physics_curves"] = physics_curves(os.path.join(out_dir, "physics"))
     figures = write_figures(out_dir, report)
     summary = {name: {k: m[k] for k in REPORT_KEYS} for name, m in report["models"].items()}
+    for name, m in report["models"].items():
+        if "repaired" in m:
+            summary[name]["repaired"] = {k: m["repaired"][k] for k in REPAIR_KEYS}
     with open(os.path.join(out_dir, "report.json"), "w", encoding="utf-8") as f:
         json.dump({**summary, "details": report}, f, indent=1)
     with open(os.path.join(out_dir, "report.md"), "w", encoding="utf-8") as f:
@@ -255,6 +301,12 @@ def report_markdown(summary: dict, report: dict, figures: dict) -> str:
              "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for key in REPORT_KEYS:
         lines.append(f"| {key} | " + " | ".join(format_value(summary[n][key]) for n in names) + " |")
+    if all("repaired" in summary[n] for n in names):
+        lines += ["", "Each sample repaired (`jaxstruct repair`, its defaults: feasible = exact MOI <= 1e-9 and "
+                  "nothing hovering; displacement = the largest distance a box corner moved):", "",
+                  "| repaired | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        for key in REPAIR_KEYS:
+            lines.append(f"| {key} | " + " | ".join(format_value(summary[n]["repaired"][key]) for n in names) + " |")
     lines += ["", f"![MOI and Hover Penalty histograms]({figures['histograms']})", "",
               f"![The worst samples of each model]({figures['worst']})", ""]
     if "losses" in figures:
