@@ -23,7 +23,7 @@ The verdict, and the stop, is the ordinary physics (``PhysicsConfig()``: the exa
 standard tolerances): feasible when MOI <= ``moi_tol`` and no part hovers.
 
 Three things make this work on generated shapes, not only on a chair broken one way (README,
-"Repair": 6 of 85 infeasible samples repaired before them):
+"Repair": 7 of 86 infeasible samples of a physics model repaired before them):
 - The tension enters as its share of the weight, sqrt(MOI) / W0 (``moi.tension_share``), whose
   gradient keeps its size as the tension fades; MOI / W0^2's fades with it, and the descent crawled
   at MOI 1e-7 for hundreds of steps.
