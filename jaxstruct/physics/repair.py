@@ -15,7 +15,7 @@ which of those gaps the shape leans on, and the gap term closes the gaps at the 
 carry compression (``moi.gap_penalty``: more than ``moi.LOADED`` W0, decided afresh each step, no gradient) down to
 half the verdict's tolerance, tol_v (``contact_tol``, ``ground_tol`` to the ground), inside what
 already counts as contact: gaps that carry no load are left open, and a light part's gap counts as much as a
-heavy one's. Interfaces are recomputed on the host at every trial point. The descent is in the metric
+heavy one's. Interfaces are recomputed on the host at every accepted point. The descent is in the metric
 of the parts' weights (a part's gradient divided by its weight over the mean part weight), so
 light parts move before heavy ones (an arm drops onto the seat rather than the seat rising to
 it); each step moves one box parameter by at most ``step`` L0 (a backtracking line search on J).
