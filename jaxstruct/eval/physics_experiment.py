@@ -36,15 +36,21 @@ def model_configs(config):
 
 
 def sample_physics(samples) -> dict:
-    """MOI and Hover Penalty of each sample (float64 physics), as lists, and the summary numbers.
+    """MOI and Hover Penalty of each sample (float64 physics, ``jaxstruct.physics``), as lists, and
+    the summary numbers (``physics_summary``)."""
+    from jaxstruct import api
+
+    return physics_summary(api.physics(list(samples)))
+
+
+def physics_summary(scores) -> dict:
+    """``sample_physics``'s lists and summary numbers from the samples' ``ShapeScore``s.
 
     A hovering part carries no force (the MOI is the grounded parts' equilibrium), so a model whose
     samples hover has a low MOI for that reason: ``median_moi_standing`` is the median over the
     samples with no hovering part (None where every sample hovers), the like-for-like figure."""
-    from jaxstruct import api
     from jaxstruct.geometry.interfaces import hovering_gap
 
-    scores = api.physics(list(samples))
     moi = np.array([s.moi for s in scores])
     hover = np.array([s.hover_penalty for s in scores])
     hovering = np.array([not s.grounded.all() for s in scores])
@@ -79,7 +85,7 @@ def repair_samples(samples, tests) -> tuple[list, dict]:
     displacement = [float(r.max_displacement) for r in results]
     fixed = [d for d, ok, moved in zip(displacement, feasible, changed) if ok and moved]
     gen = generation_scores(repaired, tests)
-    physics = sample_physics(repaired)
+    physics = physics_summary([r.after for r in results])  # the repair's verdicts: the samples' physics
     scores = {"feasible_samples": sum(feasible), "repaired_samples": sum(ok and moved for ok, moved in zip(feasible, changed)),
               "hovering_samples": physics["hovering_samples"], "median_moi": physics["median_moi"],
               "mean_moi": physics["mean_moi"], "coverage": gen["coverage"], "mmd": gen["mmd"],
@@ -291,6 +297,12 @@ def _parameters(models: dict, names: Sequence[str]) -> str:
     return kinds[0] if len(set(kinds)) == 1 else ", ".join(f"{n}: {k}" for n, k in zip(names, kinds))
 
 
+def _table(corner: str, columns: dict, keys: Sequence[str]) -> list[str]:
+    """A markdown table's lines: a row per key, a column per model ({name: {key: value}})."""
+    lines = [f"|{' ' + corner if corner else ''} | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
+    return lines + [f"| {key} | " + " | ".join(format_value(c[key]) for c in columns.values()) + " |" for key in keys]
+
+
 def report_markdown(summary: dict, report: dict, figures: dict) -> str:
     names: Sequence[str] = list(summary)
     lines = ["# Physics experiment: baseline vs MOI + Hover Penalty in the loss", "",
@@ -298,15 +310,11 @@ def report_markdown(summary: dict, report: dict, figures: dict) -> str:
              f"{report['models'][names[0]]['n_test']} test shapes, from each model's "
              f"`sample.prior` ({', '.join(report['models'][n]['sample_prior'] for n in names)}), "
              f"with {_parameters(report['models'], names)}.", "",
-             "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
-    for key in REPORT_KEYS:
-        lines.append(f"| {key} | " + " | ".join(format_value(summary[n][key]) for n in names) + " |")
+             *_table("", {n: summary[n] for n in names}, REPORT_KEYS)]
     if all("repaired" in summary[n] for n in names):
         lines += ["", "Each sample repaired (`jaxstruct repair`, its defaults: feasible = exact MOI <= 1e-9 and "
                   "nothing hovering; displacement = the largest distance a box corner moved):", "",
-                  "| repaired | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
-        for key in REPAIR_KEYS:
-            lines.append(f"| {key} | " + " | ".join(format_value(summary[n]["repaired"][key]) for n in names) + " |")
+                  *_table("repaired", {n: summary[n]["repaired"] for n in names}, REPAIR_KEYS)]
     lines += ["", f"![MOI and Hover Penalty histograms]({figures['histograms']})", "",
               f"![The worst samples of each model]({figures['worst']})", ""]
     if "losses" in figures:
