@@ -583,6 +583,35 @@ def test_experiment_cli_reports_a_bad_override_in_one_line(capsys):
     assert "train.epochs" in _one_line_error(capsys)
 
 
+def test_experiment_cli_prints_both_models_scores_and_with_repair_the_repaired_ones(monkeypatch, capsys):
+    """The CLI's tables hold each report key's value of each model, formatted as report.md's, the
+    repaired samples' under "repaired:" (the experiment itself stubbed: its report is what is printed)."""
+    from jaxstruct.eval import physics_experiment as pe
+
+    def report_of(keys, offset):
+        return {key: (i + offset if key.endswith("samples") else (i + offset) * 1.234567e-5) for i, key in enumerate(keys)}
+
+    report = {name: {**report_of(pe.REPORT_KEYS, 10 * m), "repaired": report_of(pe.REPAIR_KEYS, 100 + 10 * m)}
+              for m, name in enumerate(pe.MODELS)}
+    report["baseline"]["median_moi_standing"] = None  # printed as "none"
+    calls = []
+    monkeypatch.setattr(pe, "run_experiment", lambda config, out, **kw: calls.append(kw) or report)
+    for repair in (False, True):
+        assert _cli(["experiment", "physics", "--config", "smoke", "--out", "unused", "--seed", "3"]
+                    + ["--repair"] * repair) == 0
+        assert calls[-1]["seed"] == 3 and calls[-1]["repair"] is repair
+        text = capsys.readouterr().out
+        tables = text.split("repaired:\n")
+        assert len(tables) == 1 + repair
+        for table, section in zip(tables, (None, "repaired")):
+            rows = {line.split()[0]: line.split()[1:] for line in table.splitlines()[1:] if not line.startswith("report:")}
+            keys = pe.REPAIR_KEYS if section else pe.REPORT_KEYS
+            assert list(rows) == list(keys) and table.splitlines()[0].split() == list(pe.MODELS)
+            for key in keys:
+                expected = [pe.format_value((report[n][section] if section else report[n])[key]) for n in pe.MODELS]
+                assert rows[key] == expected, key
+
+
 def _killed_then_resumed(config, run_dir: str, kill_at: int, before_resume=None) -> dict:
     """Train ``config`` in ``run_dir`` until an exception at step ``kill_at``, call
     ``before_resume(run_dir)``, then resume it to the end; the resumed run's summary."""

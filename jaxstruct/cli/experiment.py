@@ -29,7 +29,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from jaxstruct.cli import UsageError
     from jaxstruct.cli.train import check_overrides, load_run_config, run_training
-    from jaxstruct.eval.physics_experiment import MODELS, REPAIR_KEYS, REPORT_KEYS, format_value, run_experiment
+    from jaxstruct.eval.physics_experiment import MODELS, REPAIR_KEYS, REPORT_KEYS, run_experiment, text_table
     from jaxstruct.train.config import resolve_config_path
     from jaxstruct.train.input_pipeline import DataError
     from jaxstruct.train.loop import TrainingInterrupted
@@ -47,12 +47,9 @@ def run(args) -> int:
     except DataError as e:
         raise UsageError(str(e)) from None
     width = max(len(k) for k in REPORT_KEYS + REPAIR_KEYS)
-    print(f"{'':{width}}  {'baseline':>12} {'physics':>12}")
-    for key in REPORT_KEYS:
-        print(f"{key:{width}}  " + " ".join(f"{format_value(report[name][key]):>12}" for name in MODELS))
+    print("\n".join(text_table({name: report[name] for name in MODELS}, REPORT_KEYS, width)))
     if args.repair:
         print("repaired:")
-        for key in REPAIR_KEYS:
-            print(f"{key:{width}}  " + " ".join(f"{format_value(report[name]['repaired'][key]):>12}" for name in MODELS))
+        print("\n".join(text_table({name: report[name]["repaired"] for name in MODELS}, REPAIR_KEYS, width)))
     print(f"report: {args.out}/report.md")
     return 0

@@ -303,6 +303,14 @@ def _table(corner: str, columns: dict, keys: Sequence[str]) -> list[str]:
     return lines + [f"| {key} | " + " | ".join(format_value(c[key]) for c in columns.values()) + " |" for key in keys]
 
 
+def text_table(columns: dict, keys: Sequence[str], width: int = 0) -> list[str]:
+    """The table ``_table`` makes, as aligned text lines (what the CLI prints): a header of the
+    model names, then a row per key; the key column at least ``width`` wide."""
+    width = max(width, *map(len, keys))
+    return [f"{'':{width}}  " + " ".join(f"{name:>12}" for name in columns)] + [
+        f"{key:{width}}  " + " ".join(f"{format_value(c[key]):>12}" for c in columns.values()) for key in keys]
+
+
 def report_markdown(summary: dict, report: dict, figures: dict) -> str:
     names: Sequence[str] = list(summary)
     lines = ["# Physics experiment: baseline vs MOI + Hover Penalty in the loss", "",
