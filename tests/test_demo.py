@@ -70,7 +70,7 @@ def test_bench_train_reports_speed_and_the_recorded_baseline():
 
     tick = time.perf_counter()
     with xla_optimisations_off():  # the report is checked, not the speed: two compiles, three steps
-        result = measure(batch_size=4, feature_size=8, steps=3, distinct=2)
+        result = measure(batch_size=4, feature_size=8, steps=3, distinct=2, backward=True)
     wall_s = time.perf_counter() - tick
     # the timed phases happen one after another inside the call: together they fit in its wall time
     assert 0 < result["compile_cold_s"] and 0 < result["step_s"]
@@ -85,3 +85,9 @@ def test_bench_train_reports_speed_and_the_recorded_baseline():
     assert result["meets_target"] == (result["shapes_per_s"] >= 90.0)
     assert (result["batch_size"], result["timed_steps"], result["distinct_chairs"]) == (4, 3, 2)
     assert np.isfinite(result["final_loss"])
+    # box_points' two backward passes, timed in turn on one state: their ratio, and steps that
+    # differ by float rounding only (the same gradient, other arithmetic)
+    backward = result["backward"]
+    assert backward["speedup"] == pytest.approx(backward["step_s"]["autodiff"] / backward["step_s"]["matmul"], rel=1e-12)
+    assert backward["rounds"] == 3 and backward["matmul_compile_s"] > 0
+    assert 0 <= backward["update_difference"] < 1e-4

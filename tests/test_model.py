@@ -288,6 +288,43 @@ def test_nearest_sample_matches_brute_force():
     np.testing.assert_allclose(grad_fast, grad_brute, rtol=1e-3, atol=1e-3)
 
 
+@jax.jit
+def _box_points_gradients(box, weights):
+    """The samples and the gradient of a nonlinear function of them, through each of
+    ``box_points``' two backward passes."""
+    loss = lambda backward: lambda b: jnp.sum(jnp.sin(3 * boxes.box_points(b, backward)) * weights)  # noqa: E731
+    return (boxes.box_points(box, "autodiff"), boxes.box_points(box, "matmul"),
+            jax.grad(loss("autodiff"))(box), jax.grad(loss("matmul"))(box))
+
+
+def test_box_points_matmul_backward_is_autodiffs():
+    """``box_points(..., "matmul")``: the same samples, and autodiff's gradient in every box
+    parameter (centre, size and both axes, unnormalised: ``_random_boxes`` doubles x)."""
+    rng = np.random.default_rng(3)
+    box = jnp.asarray(_random_boxes(rng, 12).reshape(3, 4, 12))
+    weights = jnp.asarray(rng.normal(size=(3, 4, 150, 3)), jnp.float32)
+    points, points_matmul, grad, grad_matmul = _box_points_gradients(box, weights)
+    np.testing.assert_array_equal(points_matmul, points)
+    scale = float(jnp.max(jnp.abs(grad)))
+    np.testing.assert_allclose(grad_matmul, grad, rtol=1e-5, atol=1e-6 * scale)
+    for part in (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)):  # each block carries gradient
+        assert float(jnp.min(jnp.max(jnp.abs(grad[..., part]), -1))) > 1e-3 * scale
+    with pytest.raises(ValueError, match="backward"):
+        boxes.box_points(box, "finite_differences")
+
+
+def test_the_losses_take_box_points_backward_from_the_config(params, batch, config):
+    """``model.box_points_backward`` reaches every ``box_points`` of the loss with a gradient:
+    the box loss's, the sibling and subtree terms' (one call), and the subtree symmetry's."""
+    import dataclasses
+
+    def custom_calls(cfg):  # the forward program: each custom-gradient function is one call there
+        return str(jax.make_jaxpr(lambda p: loss_fn(p, batch, jax.random.key(0), cfg)[0])(params)).count(
+            "custom_vjp_call")
+
+    assert custom_calls(dataclasses.replace(config, box_points_backward="matmul")) == custom_calls(config) + 2
+
+
 def test_min_along_is_the_minimum_with_its_gradient_on_the_first_one():
     """The adjacency and anchor terms' minimum: jnp.min's value, and the gradient of torch.min(x,
     dim) (all on the first of tied minima, where jnp.min splits it among them)."""

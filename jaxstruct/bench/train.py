@@ -41,6 +41,9 @@ def add_arguments(parser) -> None:
                              "(default interior_point)")
     parser.add_argument("--pretrain-steps", type=int, default=150,
                         help="--physics: baseline steps before timing, so the boxes look like chairs (default 150)")
+    parser.add_argument("--backward", action="store_true",
+                        help="also time the step with model.box_points_backward=matmul against autodiff's, "
+                             "interleaved on one state (the ratio, and how far their updates differ)")
     parser.add_argument("--steps", type=int, default=10, help="timed steps after compilation (default 10)")
     parser.add_argument("--batch-size", type=int, default=32, help="shapes per step (default 32)")
     parser.add_argument("--feature-size", type=int, default=256, help="feature and hidden size (default 256)")
@@ -92,8 +95,9 @@ def bench_batch(batch_size: int, feature_size: int, distinct: int, seed: int):
 
 
 def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, distinct: int = 8,
-            seed: int = 0) -> dict:
-    """The benchmark's figures as a dict (see the module docstring)."""
+            seed: int = 0, backward: bool = False) -> dict:
+    """The benchmark's figures as a dict (see the module docstring); with ``backward``, under
+    "backward" too: ``compare_backwards``' figures on the state the timed steps reached."""
     import jax
     import numpy as np
 
@@ -131,7 +135,33 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
         "target_shapes_per_s": TARGET_SHAPES_PER_S,
         "meets_target": shapes_per_s >= TARGET_SHAPES_PER_S,
         "final_loss": float(metrics["total"]),
+        **({"backward": compare_backwards(config, optimizer, state, batch, steps)} if backward else {}),
     }
+
+
+def compare_backwards(config, optimizer, state, batch, rounds: int) -> dict:
+    """The train step with ``box_points``' two backward passes (``model.box_points_backward``),
+    from one state and batch: each one's median step seconds over ``rounds`` interleaved calls
+    (``_median_times``), their ratio (``speedup``: autodiff's over matmul's), matmul's compile
+    seconds, and the largest difference between the two steps' new parameters relative to the
+    largest update (float rounding: the two differ only in the gradient's arithmetic)."""
+    import dataclasses
+
+    import jax
+    import numpy as np
+
+    from jaxstruct.train.step import make_train_step
+
+    step = {name: make_train_step(dataclasses.replace(config, box_points_backward=name), optimizer)
+            for name in ("autodiff", "matmul")}
+    new, _, matmul_compile_s = _first_call(step["matmul"], state, batch)
+    new = {"matmul": new.params, "autodiff": step["autodiff"](state, batch)[0].params}
+    leaves = {name: np.concatenate([np.ravel(x) for x in jax.tree.leaves(p)]) for name, p in new.items()}
+    update = np.max(np.abs(leaves["autodiff"] - np.concatenate([np.ravel(x) for x in jax.tree.leaves(state.params)])))
+    times = _median_times({name: (lambda f=f: f(state, batch)) for name, f in step.items()}, rounds)
+    return {"step_s": times, "speedup": times["autodiff"] / times["matmul"], "matmul_compile_s": matmul_compile_s,
+            "rounds": rounds,
+            "update_difference": float(np.max(np.abs(leaves["matmul"] - leaves["autodiff"])) / max(update, 1e-30))}
 
 
 def _first_call(step, state, batch):
@@ -306,7 +336,7 @@ def run(args) -> int:
         if not args.json:
             _print_physics(result)
         return 0
-    result = measure(args.batch_size, args.feature_size, args.steps, args.distinct, args.seed)
+    result = measure(args.batch_size, args.feature_size, args.steps, args.distinct, args.seed, args.backward)
     if args.json:
         print(json.dumps(result))
         return 0
@@ -321,4 +351,10 @@ def run(args) -> int:
     print(f"  vs PyTorch   {result['speedup']:.1f}x the recorded {PYTORCH_SHAPES_PER_S} shapes/s "
           f"(recorded figure, not measured in this run); goal >= {TARGET_SHAPES_PER_S:.0f} shapes/s: "
           f"{'met' if result['meets_target'] else 'not met'}")
+    if args.backward:
+        b = result["backward"]
+        print(f"  backward     {b['step_s']['autodiff'] * 1e3:.0f} ms a step with autodiff's box_points gradient, "
+              f"{b['step_s']['matmul'] * 1e3:.0f} ms with matmul's: {b['speedup']:.2f}x (medians of {b['rounds']} "
+              f"interleaved calls); updates {b['update_difference']:.1e} apart (of the largest); "
+              f"matmul compile {b['matmul_compile_s']:.1f} s")
     return 0

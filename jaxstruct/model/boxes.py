@@ -51,10 +51,47 @@ def canonical_box(box: jax.Array) -> jax.Array:
     return jnp.concatenate([box[..., :6], rot[..., 0], rot[..., 1]], axis=-1)
 
 
-def box_points(box: jax.Array) -> jax.Array:
-    """(..., 12) -> (..., 150, 3) surface samples of the box."""
+def box_points(box: jax.Array, backward: str = "autodiff") -> jax.Array:
+    """(..., 12) -> (..., 150, 3) surface samples of the box, c + R (u * s) for the unit cube's
+    samples u. ``backward`` (``model.box_points_backward``) picks the gradient's arithmetic:
+    ``autodiff``'s, or ``matmul``: the same gradient (to float rounding) as two matrix products
+    against the 150 samples, where autodiff reduces a trailing axis of 3, which XLA on CPU runs
+    slowly (the training step 1.2-1.3x faster on the quick chairs, README)."""
+    if backward == "matmul":
+        return _box_points_matmul(box)
+    if backward != "autodiff":
+        raise ValueError(f"unknown box_points backward {backward!r} (expected one of autodiff, matmul)")
+    return _box_points(box)
+
+
+def _box_points(box: jax.Array) -> jax.Array:
     local = jnp.asarray(UNIT_CUBE) * box[..., None, 3:6]
     return rotate_points(box_rotations_jax(box), local) + box[..., None, 0:3]
+
+
+@jax.custom_vjp
+def _box_points_matmul(box: jax.Array) -> jax.Array:
+    return _box_points(box)
+
+
+def _box_points_matmul_fwd(box):
+    return _box_points(box), box
+
+
+def _box_points_matmul_bwd(box, g):
+    # g (..., 150, 3) is the points' cotangent: with M_ik = sum_p g_pi u_pk the centre gets
+    # sum_p g_p, the size k gets sum_i R_ik M_ik, and the rotation R_ik gets M_ik s_k
+    lead, n = g.shape[:-2], g.shape[-2]
+    rows = jnp.swapaxes(g, -1, -2).reshape((-1, n))  # (... * 3, 150)
+    g_center = (rows @ jnp.ones(n, g.dtype)).reshape(lead + (3,))
+    moment = (rows @ jnp.asarray(UNIT_CUBE, g.dtype)).reshape(lead + (3, 3))
+    rot, rot_vjp = jax.vjp(box_rotations_jax, box)
+    g_size = jnp.sum(rot * moment, axis=-2)
+    (g_box,) = rot_vjp(moment * box[..., None, 3:6])
+    return (g_box.at[..., 0:3].add(g_center).at[..., 3:6].add(g_size),)
+
+
+_box_points_matmul.defvjp(_box_points_matmul_fwd, _box_points_matmul_bwd)
 
 
 def surface_weights(size: jax.Array) -> jax.Array:
@@ -252,15 +289,18 @@ def mapped_chamfer_pairs(affine: jax.Array, box_a: jax.Array, box_b: jax.Array) 
     return [(box_a, box_b, affine), (box_b, map_box(affine, box_a))]
 
 
-def sample_chamfer(src: jax.Array, dst: jax.Array, affine: jax.Array | None = None) -> jax.Array:
+def sample_chamfer(src: jax.Array, dst: jax.Array, affine: jax.Array | None = None,
+                   backward: str = "autodiff") -> jax.Array:
     """One half of a chamfer between two boxes (..., 12): the distance² (..., 150) from each
-    sample of ``src`` (mapped by ``affine`` (..., 3, 4), if given) to the nearest sample of ``dst``."""
-    points = box_points(src)
+    sample of ``src`` (mapped by ``affine`` (..., 3, 4), if given) to the nearest sample of ``dst``
+    (``backward``: ``box_points``')."""
+    points = box_points(src, backward)
     return nearest_sample_squared(points if affine is None else apply_map(affine, points), dst)
 
 
-def sample_chamfers(pairs: list[tuple]) -> list[jax.Array]:
-    """``[sample_chamfer(*pair) for pair in pairs]``, evaluated as one ``sample_chamfer``.
+def sample_chamfers(pairs: list[tuple], backward: str = "autodiff") -> list[jax.Array]:
+    """``[sample_chamfer(*pair, backward=backward) for pair in pairs]``, evaluated as one
+    ``sample_chamfer``.
 
     Each pair is ``(src, dst)`` or ``(src, dst, affine)``, with any leading shape (B, ...)
     that starts with the batch axis B (kept first, so a batch sharded over devices stays so).
@@ -269,7 +309,7 @@ def sample_chamfers(pairs: list[tuple]) -> list[jax.Array]:
     call make the training step's program about a fifth smaller (README, "make test").
     """
     if len(pairs) == 1:
-        return [sample_chamfer(*pairs[0])]
+        return [sample_chamfer(*pairs[0], backward=backward)]
     batch = pairs[0][0].shape[0]
 
     def rows(x, tail):
@@ -283,7 +323,7 @@ def sample_chamfers(pairs: list[tuple]) -> list[jax.Array]:
     src = jnp.concatenate([rows(p[0], (12,)) for p in pairs], axis=1)
     dst = jnp.concatenate([rows(jnp.broadcast_to(p[1], p[0].shape), (12,)) for p in pairs], axis=1)
     affine = jnp.concatenate([rows(affine_of(p), (3, 4)) for p in pairs], axis=1)
-    distances = sample_chamfer(src, dst, affine)  # (B, sum of the pairs' rows, 150)
+    distances = sample_chamfer(src, dst, affine, backward)  # (B, sum of the pairs' rows, 150)
     ends = np.cumsum([int(np.prod(p[0].shape[1:-1], dtype=int)) for p in pairs])[:-1]
     return [d.reshape(p[0].shape[:-1] + d.shape[-1:]) for d, p in zip(jnp.split(distances, ends, axis=1), pairs)]
 

@@ -7,6 +7,7 @@ from typing import Any
 
 
 INIT_SCHEMES = ("he", "torch")  # layers.init_dense
+BOX_POINTS_BACKWARDS = ("autodiff", "matmul")  # boxes.box_points
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +69,10 @@ class ModelConfig:
     decode_max_nodes: int = 64  # free decoding budget per shape
     decode_level_width: int = 16  # free decoding: inner nodes expanded per depth level
     semantics_path: str | None = None  # None: the packaged chair table
+    # the arithmetic of the box samples' gradient in the training losses (boxes.box_points):
+    # "autodiff", or "matmul", the same gradient to float rounding and a faster step on CPU. A
+    # training is chaotic in its rounding, so the two train different models from one seed.
+    box_points_backward: str = "autodiff"
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":

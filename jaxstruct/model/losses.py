@@ -39,9 +39,10 @@ class ChamferTerm(NamedTuple):
     reduce: Callable[[list], dict]
 
 
-def evaluate(terms: list[ChamferTerm]) -> dict[str, jax.Array]:
-    """The terms' values, their pairs' distances evaluated together (``sample_chamfers``)."""
-    distances = sample_chamfers([pair for term in terms for pair in term.pairs])
+def evaluate(terms: list[ChamferTerm], backward: str = "autodiff") -> dict[str, jax.Array]:
+    """The terms' values, their pairs' distances evaluated together (``sample_chamfers``;
+    ``backward``: ``boxes.box_points``')."""
+    distances = sample_chamfers([pair for term in terms for pair in term.pairs], backward)
     out, start = {}, 0
     for term in terms:
         out.update(term.reduce(distances[start:start + len(term.pairs)]))
@@ -164,7 +165,7 @@ def _nearest_in_boxes(points: jax.Array, boxes: jax.Array, box_mask: jax.Array) 
     return nearest_sample_squared(points[..., None, :], chosen)[..., 0]
 
 
-def subtree_symmetry(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> jax.Array:
+def subtree_symmetry(tf: TeacherForced, batch: TreeBatch, maps: jax.Array, backward: str = "autodiff") -> jax.Array:
     """StructureNet's subtree symmetry term, per shape (B,): between two symmetric inner
     siblings, all proper descendants of a, mapped by the siblings' symmetry, against those of
     b: the mean two-way chamfer of the pooled samples times (s_a + s_b) / 2.
@@ -181,7 +182,7 @@ def subtree_symmetry(tf: TeacherForced, batch: TreeBatch, maps: jax.Array) -> ja
     b, s, k = mask_a.shape
     sources, masks = jnp.concatenate([boxes_a, boxes_b], 1), jnp.concatenate([mask_a, mask_b], 1)
     targets, target_masks = jnp.concatenate([boxes_b, boxes_a], 1), jnp.concatenate([mask_b, mask_a], 1)
-    points = box_points(sources).reshape(b, 2 * s, -1, 3)  # (B, 2S, K * P, 3)
+    points = box_points(sources, backward).reshape(b, 2 * s, -1, 3)  # (B, 2S, K * P, 3)
     point_mask = jnp.repeat(masks, points.shape[2] // k, axis=-1)
     nearest = _nearest_in_boxes(points, targets, target_masks)
     means = sum_last(jnp.where(point_mask, nearest, 0.0)) / jnp.maximum(jnp.sum(point_mask, -1), 1)  # (B, 2S)
@@ -246,10 +247,10 @@ def reconstruction_losses(tf: TeacherForced, batch: TreeBatch, config: ModelConf
     graph = graph_losses(tf, batch, adjacency, config)
     box_a, box_b, maps = edge_maps(tf, batch)
     chamfers = evaluate([node_box_term(tf, batch), sibling_term(batch, box_a, box_b, maps),
-                         subtree_adjacency_term(tf, batch)])
+                         subtree_adjacency_term(tf, batch)], config.box_points_backward)
     out["box"] = chamfers["box"] + graph.pop("unused_box")
     out.update(graph)
-    out["sym"] = chamfers["sym"] + subtree_symmetry(tf, batch, maps)
+    out["sym"] = chamfers["sym"] + subtree_symmetry(tf, batch, maps, config.box_points_backward)
     out["adj"] = chamfers["adj"] + chamfers["subtree_adj"]
     return out
 

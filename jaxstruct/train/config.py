@@ -419,7 +419,7 @@ def training_differences(a: RunConfig, b: RunConfig) -> list[str]:
 
 def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
-    from jaxstruct.model.config import INIT_SCHEMES
+    from jaxstruct.model.config import BOX_POINTS_BACKWARDS, INIT_SCHEMES
     from jaxstruct.physics.solver.root_find import START_MODES
     from jaxstruct.train.physics_loss import DECODE_CAPS, DECODINGS, HOST_MODES, MAX_PARTS, MOI_LOSSES
     from jaxstruct.train.step import LR_SCHEDULES
@@ -446,6 +446,8 @@ def validate_config(config: RunConfig, source: str) -> None:
         (0 <= train.ema_decay < 1, "train.ema_decay", "must be in [0, 1) (0: off)"),
         (config.model.encoder_init in INIT_SCHEMES, "model.encoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),
         (config.model.decoder_init in INIT_SCHEMES, "model.decoder_init", f"must be one of {', '.join(INIT_SCHEMES)}"),
+        (config.model.box_points_backward in BOX_POINTS_BACKWARDS, "model.box_points_backward",
+         f"must be one of {', '.join(BOX_POINTS_BACKWARDS)}"),
         (config.model.kl_free_nats >= 0, "model.kl_free_nats", "must be non-negative"),
         (config.model.posterior_logvar_init is None
          or (isinstance(config.model.posterior_logvar_init, (int, float))
