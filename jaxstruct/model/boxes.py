@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxstruct.frames import box_rotations_jax
+from jaxstruct.model.config import BOX_POINTS_BACKWARDS
 
 _EPS = 1e-12
 GRID = 5  # samples per face edge: StructureNet's cube.pts has 6 faces x 5 x 5 = 150 points
@@ -60,7 +61,7 @@ def box_points(box: jax.Array, backward: str = "autodiff") -> jax.Array:
     if backward == "matmul":
         return _box_points_matmul(box)
     if backward != "autodiff":
-        raise ValueError(f"unknown box_points backward {backward!r} (expected one of autodiff, matmul)")
+        raise ValueError(f"unknown box_points backward {backward!r} (expected one of {', '.join(BOX_POINTS_BACKWARDS)})")
     return _box_points(box)
 
 
