@@ -18,6 +18,7 @@ model:
   # weight, the KL warm-up, twice the learning rate and the fitted sampling prior below.
   # StructureNet's: model.encoder_init=torch model.decoder_init=torch model.posterior_logvar_init=null
   # model.loss_weight_kldiv=0.05 train.kl_warmup_steps=0 train.lr=1e-3 sample.prior=standard
+  # (and model.box_points_backward=autodiff for the gradient's arithmetic of the README's runs)
   encoder_init: he
   decoder_init: he
   posterior_logvar_init: -6.0   # sigma = 0.05 at the start
@@ -30,6 +31,10 @@ model:
   hidden_size: 128
   decode_max_nodes: 64
   decode_level_width: 16
+  # the box samples' gradient as two matrix products (the same gradient to float rounding): the
+  # step 1.2-1.3x faster here, so the 1900 steps fit in 20 minutes; five trainings of each could
+  # not tell the two apart (README, "The quick chairs"). Runs before stop 44: autodiff
+  box_points_backward: matmul
 
 train:
   epochs: 76

@@ -10,6 +10,9 @@ model:
   # StructureNet's beta, with which the README's experiment was measured (quick_chair's 0.01 came
   # after it, in stop 38; the experiment has not been run at 0.01)
   loss_weight_kldiv: 0.05
+  # autodiff's box-sample gradient, with which the experiment was measured (quick_chair's matmul,
+  # stop 44, came after it: a training is chaotic in its rounding, so the runs would differ)
+  box_points_backward: autodiff
 
 train:
   # a parameter average over about the last 100 steps, which sampling and the experiment use for

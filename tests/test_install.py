@@ -53,7 +53,7 @@ def test_a_physics_config_extends_its_base_from_any_directory(tmp_path, monkeypa
     assert physics.physics.enabled and not base.physics.enabled
     assert physics.train.ema_decay == 0.99 and base.train.ema_decay == 0.0  # the recipe's parameter average
     assert (physics.data, physics.model, physics.train) == (
-        base.data, dataclasses.replace(base.model, loss_weight_kldiv=0.05),
+        base.data, dataclasses.replace(base.model, loss_weight_kldiv=0.05, box_points_backward="autodiff"),
         dataclasses.replace(base.train, ema_decay=0.99, epochs=88))
     assert (physics.sample.prior, base.sample.prior) == ("aggregate", "fitted")
 

@@ -86,6 +86,7 @@ def test_partnet_and_smoke_configs_load():
     assert (quick.model.posterior_logvar_init, quick.model.feature_size, quick.train.epochs) == (-6.0, 128, 76)
     assert quick.sample.prior == "fitted" and default_config().sample.prior == "standard" and quick.train.lr == 2e-3
     assert quick.model.loss_weight_kldiv == 0.01 and default_config().model.loss_weight_kldiv == 0.05
+    assert quick.model.box_points_backward == "matmul" and default_config().model.box_points_backward == "autodiff"
     # one override string away from StructureNet's settings at the same sizes
     sn = load_config(os.path.join(CONFIGS, "quick_chair.yaml"), QUICK_STRUCTURENET_OVERRIDES)
     assert (sn.model.encoder_init, sn.model.decoder_init, sn.model.posterior_logvar_init,
@@ -112,7 +113,8 @@ def test_our_default_data_config_is_the_default_with_the_runs_overrides():
 # the README's StructureNet-settings run of the quick chairs
 QUICK_STRUCTURENET_OVERRIDES = ["model.encoder_init=torch", "model.decoder_init=torch",
                                 "model.posterior_logvar_init=null", "model.loss_weight_kldiv=0.05",
-                                "train.kl_warmup_steps=0", "train.lr=1e-3", "sample.prior=standard"]
+                                "train.kl_warmup_steps=0", "train.lr=1e-3", "sample.prior=standard",
+                                "model.box_points_backward=autodiff"]
 
 
 def test_physics_configs_extend_their_base_and_turn_physics_on():
@@ -133,7 +135,9 @@ def test_physics_configs_extend_their_base_and_turn_physics_on():
         longer = {"quick_chair_physics": 88}.get(name, off.train.epochs)  # a longer physics phase at the end
         # the quick experiment keeps StructureNet's KL weight, with which it was measured (README)
         beta = {"quick_chair_physics": 0.05}.get(name, off.model.loss_weight_kldiv)
-        assert (on.data, on.model, on.train) == (off.data, dataclasses.replace(off.model, loss_weight_kldiv=beta),
+        backward = {"quick_chair_physics": "autodiff"}.get(name, off.model.box_points_backward)  # ... and gradient
+        assert (on.data, on.model, on.train) == (off.data, dataclasses.replace(off.model, loss_weight_kldiv=beta,
+                                                                               box_points_backward=backward),
                                                  dataclasses.replace(off.train, ema_decay=0.99, epochs=longer))
 
 
