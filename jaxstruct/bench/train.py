@@ -135,13 +135,13 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
         "target_shapes_per_s": TARGET_SHAPES_PER_S,
         "meets_target": shapes_per_s >= TARGET_SHAPES_PER_S,
         "final_loss": float(metrics["total"]),
-        **({"backward": compare_backwards(config, optimizer, state, batch, steps)} if backward else {}),
+        **({"backward": compare_backwards(train_step, config, optimizer, state, batch, steps)} if backward else {}),
     }
 
 
-def compare_backwards(config, optimizer, state, batch, rounds: int) -> dict:
+def compare_backwards(train_step, config, optimizer, state, batch, rounds: int) -> dict:
     """The train step with ``box_points``' two backward passes (``model.box_points_backward``),
-    from one state and batch: each one's median step seconds over ``rounds`` interleaved calls
+    from one state and batch (``train_step``: ``config``'s step, autodiff's, compiled already): each one's median step seconds over ``rounds`` interleaved calls
     (``_median_times``), their ratio (``speedup``: autodiff's over matmul's), matmul's compile
     seconds, and the largest difference between the two steps' new parameters relative to the
     largest update (float rounding: the two differ only in the gradient's arithmetic)."""
@@ -152,8 +152,10 @@ def compare_backwards(config, optimizer, state, batch, rounds: int) -> dict:
 
     from jaxstruct.train.step import make_train_step
 
-    step = {name: make_train_step(dataclasses.replace(config, box_points_backward=name), optimizer)
-            for name in ("autodiff", "matmul")}
+    if config.box_points_backward != "autodiff":
+        raise ValueError("compare_backwards: config must be autodiff's (its step is the baseline)")
+    step = {"autodiff": train_step,
+            "matmul": make_train_step(dataclasses.replace(config, box_points_backward="matmul"), optimizer)}
     new, _, matmul_compile_s = _first_call(step["matmul"], state, batch)
     new = {"matmul": new.params, "autodiff": step["autodiff"](state, batch)[0].params}
     leaves = {name: np.concatenate([np.ravel(x) for x in jax.tree.leaves(p)]) for name, p in new.items()}
