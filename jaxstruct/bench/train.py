@@ -141,14 +141,14 @@ def measure(batch_size: int = 32, feature_size: int = 256, steps: int = 10, dist
 
 def compare_backwards(train_step, config, optimizer, state, batch, rounds: int) -> dict:
     """The train step with ``box_points``' two backward passes (``model.box_points_backward``),
-    from one state and batch (``train_step``: ``config``'s step, autodiff's, compiled already): each one's median step seconds over ``rounds`` interleaved calls
-    (``_median_times``), their ratio (``speedup``: autodiff's over matmul's), matmul's compile
-    seconds, and the largest difference between the two steps' new parameters relative to the
+    from one state and batch (``train_step``: ``config``'s step, autodiff's, compiled already):
+    each one's median step seconds over ``rounds`` interleaved calls (``_median_times``), their
+    ratio (``speedup``: autodiff's over matmul's), matmul's compile seconds, and the largest difference between the two steps' new parameters relative to the
     largest update (float rounding: the two differ only in the gradient's arithmetic)."""
     import dataclasses
 
-    import jax
     import numpy as np
+    from jax.flatten_util import ravel_pytree
 
     from jaxstruct.train.step import make_train_step
 
@@ -157,13 +157,13 @@ def compare_backwards(train_step, config, optimizer, state, batch, rounds: int) 
     step = {"autodiff": train_step,
             "matmul": make_train_step(dataclasses.replace(config, box_points_backward="matmul"), optimizer)}
     new, _, matmul_compile_s = _first_call(step["matmul"], state, batch)
-    new = {"matmul": new.params, "autodiff": step["autodiff"](state, batch)[0].params}
-    leaves = {name: np.concatenate([np.ravel(x) for x in jax.tree.leaves(p)]) for name, p in new.items()}
-    update = np.max(np.abs(leaves["autodiff"] - np.concatenate([np.ravel(x) for x in jax.tree.leaves(state.params)])))
+    flat = {"before": state.params, "matmul": new.params, "autodiff": step["autodiff"](state, batch)[0].params}
+    flat = {name: np.asarray(ravel_pytree(params)[0]) for name, params in flat.items()}
+    update = np.max(np.abs(flat["autodiff"] - flat["before"]))
     times = _median_times({name: (lambda f=f: f(state, batch)) for name, f in step.items()}, rounds)
     return {"step_s": times, "speedup": times["autodiff"] / times["matmul"], "matmul_compile_s": matmul_compile_s,
             "rounds": rounds,
-            "update_difference": float(np.max(np.abs(leaves["matmul"] - leaves["autodiff"])) / max(update, 1e-30))}
+            "update_difference": float(np.max(np.abs(flat["matmul"] - flat["autodiff"])) / max(update, 1e-30))}
 
 
 def _first_call(step, state, batch):
