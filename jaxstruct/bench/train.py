@@ -143,8 +143,9 @@ def compare_backwards(train_step, config, optimizer, state, batch, rounds: int) 
     """The train step with ``box_points``' two backward passes (``model.box_points_backward``),
     from one state and batch (``train_step``: ``config``'s step, autodiff's, compiled already):
     each one's median step seconds over ``rounds`` interleaved calls (``_median_times``), their
-    ratio (``speedup``: autodiff's over matmul's), matmul's compile seconds, and the largest difference between the two steps' new parameters relative to the
-    largest update (float rounding: the two differ only in the gradient's arithmetic)."""
+    ratio (``speedup``: autodiff's over matmul's), matmul's compile seconds, and the largest
+    difference between the two steps' new parameters relative to the largest update (float
+    rounding: the two differ only in the gradient's arithmetic)."""
     import dataclasses
 
     import numpy as np
@@ -157,8 +158,8 @@ def compare_backwards(train_step, config, optimizer, state, batch, rounds: int) 
     step = {"autodiff": train_step,
             "matmul": make_train_step(dataclasses.replace(config, box_points_backward="matmul"), optimizer)}
     new, _, matmul_compile_s = _first_call(step["matmul"], state, batch)
-    flat = {"before": state.params, "matmul": new.params, "autodiff": step["autodiff"](state, batch)[0].params}
-    flat = {name: np.asarray(ravel_pytree(params)[0]) for name, params in flat.items()}
+    params = {"before": state.params, "matmul": new.params, "autodiff": step["autodiff"](state, batch)[0].params}
+    flat = {name: np.asarray(ravel_pytree(p)[0]) for name, p in params.items()}
     update = np.max(np.abs(flat["autodiff"] - flat["before"]))
     times = _median_times({name: (lambda f=f: f(state, batch)) for name, f in step.items()}, rounds)
     return {"step_s": times, "speedup": times["autodiff"] / times["matmul"], "matmul_compile_s": matmul_compile_s,
