@@ -11,6 +11,11 @@ Pipeline, one subpackage a stage: ``io`` (JSON) → ``data`` (synthetic chairs, 
 
 __version__ = "0.1.0"
 
+# before jax starts its threads: glibc keeps the train step's large buffers (jaxstruct.machine)
+from jaxstruct.machine import keep_large_blocks  # noqa: E402
+
+keep_large_blocks()
+
 # physics, render and train are the modules of those names, callable as jaxstruct.api.physics,
 # .render and .train (jaxstruct._callable_module says why)
 from jaxstruct import physics, render, train  # noqa: E402

@@ -19,6 +19,8 @@ import contextlib
 import os
 from collections.abc import Iterator
 
+from jaxstruct.machine import env_flag
+
 ENV_DIR = "JAXSTRUCT_CACHE_DIR"
 ENV_OFF = "JAXSTRUCT_NO_COMPILE_CACHE"
 
@@ -41,7 +43,7 @@ def default_cache_dir() -> str:
 
 def disabled_by_env() -> bool:
     """Whether ``JAXSTRUCT_NO_COMPILE_CACHE`` turns the cache off."""
-    return os.environ.get(ENV_OFF, "").strip().lower() not in ("", "0", "false", "no")
+    return env_flag(ENV_OFF)
 
 
 def _set(values: tuple) -> None:

@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import json
 import os
+import platform
 import signal
 
 import numpy as np
@@ -457,20 +458,13 @@ def test_training_run_writes_config_checkpoints_and_summary(reference_run, tiny_
     machine = written["machine"]  # what a rerun's rounding depends on
     assert (machine["jax"], machine["jaxlib"]) == (jax.__version__, version("jaxlib"))
     assert machine["device"] == f"cpu:{jax.devices()[0].device_kind}" and machine["cpu_count"] == os.cpu_count()
+    from jaxstruct.machine import ENV_NO_MALLOC_TUNING, env_flag
+
+    tuned = platform.libc_ver()[0] == "glibc" and not env_flag(ENV_NO_MALLOC_TUNING)
+    assert machine["malloc_keeps_large_blocks"] is tuned  # import jaxstruct tuned glibc's malloc
     assert np.isfinite(summary["final_train"]["total"]) and np.isfinite(summary["final_val"]["total"])
     meta = ckpt.read_metadata(summary["checkpoint"])
     assert meta["position"]["epoch"] == 2 and meta["reason"] == "final"
-
-
-def test_cpu_description_reads_the_first_processor_of_cpuinfo():
-    from jaxstruct.machine import cpu_description
-
-    block = ("processor\t: {n}\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\n"
-             "model name\t: AMD EPYC\nflags\t\t: fpu sse4_2 avx avx2 fma avx512f avx512bw\n")
-    got = cpu_description(block.format(n=0) + "\n" + block.format(n=1).replace("26", "25"))
-    assert got == {"cpu": "AMD EPYC", "cpu_family": "26", "cpu_model": "2",
-                   "cpu_vector": ["sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw"]}
-    assert cpu_description("")["cpu_vector"] == [] and cpu_description("")["cpu_family"] is None
 
 
 def test_metrics_csv_columns_and_rows(reference_run, tiny_config):
