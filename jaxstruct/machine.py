@@ -39,6 +39,14 @@ def env_flag(name: str) -> bool:
     return os.environ.get(name, "").strip().lower() not in ("", "0", "false", "no")
 
 
+def runs_on_glibc() -> bool:
+    """Whether this process's C library is glibc."""
+    try:
+        return sys.platform.startswith("linux") and (os.confstr("CS_GNU_LIBC_VERSION") or "").startswith("glibc")
+    except (ValueError, OSError):
+        return False
+
+
 def keep_large_blocks() -> bool:
     """Tell glibc's malloc to keep freed large blocks for reuse instead of unmapping them (the
     module's docstring says why), and return whether it was done: not off Linux or glibc, and not
@@ -46,8 +54,7 @@ def keep_large_blocks() -> bool:
     call it before JAX starts its threads (``import jaxstruct`` does). The cost: memory a process
     has freed stays in its heap, up to 2 GiB, for its next allocations."""
     global _malloc_tuned
-    if (_malloc_tuned or env_flag(ENV_NO_MALLOC_TUNING) or not sys.platform.startswith("linux")
-            or platform.libc_ver()[0] != "glibc"):
+    if _malloc_tuned or env_flag(ENV_NO_MALLOC_TUNING) or not runs_on_glibc():
         return _malloc_tuned
     try:
         mallopt = ctypes.CDLL(None).mallopt
@@ -56,6 +63,7 @@ def keep_large_blocks() -> bool:
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     _malloc_tuned = all(mallopt(param, value) == 1 for param, value in _KEEP_LARGE_BLOCKS)
     return _malloc_tuned
+
 
 # the x86 vector extensions XLA's CPU backend chooses code by (a subset of /proc/cpuinfo's flags)
 VECTOR_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_bf16",

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import subprocess
 import sys
 
 import pytest
 
-from jaxstruct.machine import ENV_NO_MALLOC_TUNING, cpu_description
+from jaxstruct.machine import ENV_NO_MALLOC_TUNING, cpu_description, runs_on_glibc
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -58,8 +57,7 @@ def _faults_per_call(tuning_off: bool) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc",
-                    reason="the tuning is glibc's")
+@pytest.mark.skipif(not runs_on_glibc(), reason="the tuning is glibc's")
 def test_importing_jaxstruct_keeps_the_large_buffer_of_a_repeated_call():
     # Without the tuning glibc maps the block afresh each call, so every call faults in each of
     # its pages; with it the block is reused and some call after the first two faults in none of

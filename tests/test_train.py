@@ -6,7 +6,6 @@ import csv
 import dataclasses
 import json
 import os
-import platform
 import signal
 
 import numpy as np
@@ -458,9 +457,9 @@ def test_training_run_writes_config_checkpoints_and_summary(reference_run, tiny_
     machine = written["machine"]  # what a rerun's rounding depends on
     assert (machine["jax"], machine["jaxlib"]) == (jax.__version__, version("jaxlib"))
     assert machine["device"] == f"cpu:{jax.devices()[0].device_kind}" and machine["cpu_count"] == os.cpu_count()
-    from jaxstruct.machine import ENV_NO_MALLOC_TUNING, env_flag
+    from jaxstruct.machine import ENV_NO_MALLOC_TUNING, env_flag, runs_on_glibc
 
-    tuned = platform.libc_ver()[0] == "glibc" and not env_flag(ENV_NO_MALLOC_TUNING)
+    tuned = runs_on_glibc() and not env_flag(ENV_NO_MALLOC_TUNING)
     assert machine["malloc_keeps_large_blocks"] is tuned  # import jaxstruct tuned glibc's malloc
     assert np.isfinite(summary["final_train"]["total"]) and np.isfinite(summary["final_val"]["total"])
     meta = ckpt.read_metadata(summary["checkpoint"])
