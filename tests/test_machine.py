@@ -66,3 +66,27 @@ def test_importing_jaxstruct_keeps_the_large_buffer_of_a_repeated_call():
     assert tuned["tuned"] is True and untuned["tuned"] is False
     assert min(untuned["faults"][1:]) >= BLOCK_PAGES
     assert min(tuned["faults"][2:]) < BLOCK_PAGES // 100
+
+
+def test_bench_malloc_runs_the_bench_without_then_with_the_tuning(monkeypatch):
+    # the two child processes stood in for: each reports a step time by whether the variable
+    # that turns the tuning off reached it
+    import jaxstruct.bench.train as bench
+
+    calls = []
+
+    def fake_run(command, env, capture_output, text):
+        off = env.get(ENV_NO_MALLOC_TUNING) == "1"
+        calls.append((command[-5:], off))
+        report = {"step_s": 0.5 if off else 0.4, "machine": {"malloc_keeps_large_blocks": not off}}
+        return subprocess.CompletedProcess(command, 0, stdout="compiling\n" + json.dumps(report) + "\n", stderr="")
+
+    monkeypatch.setenv(ENV_NO_MALLOC_TUNING, "1")  # the parent's setting does not leak into the 'with' child
+    monkeypatch.setattr(subprocess, "run", fake_run)
+    args = type("Args", (), dict(steps=3, batch_size=4, feature_size=8, distinct=2, seed=5))()
+    got = bench.compare_malloc(bench._bench_args(args))
+    assert [off for _, off in calls] == [True, False]
+    assert calls[0][0] == ["--steps=3", "--batch-size=4", "--feature-size=8", "--distinct=2", "--seed=5"]
+    assert got["runs"]["without"]["malloc_keeps_large_blocks"] is False
+    assert got["runs"]["with"]["malloc_keeps_large_blocks"] is True
+    assert got["speedup"] == pytest.approx(0.5 / 0.4, rel=1e-12)

@@ -12,6 +12,9 @@ Cold and warm compiles use JAX's persistent compilation cache in a fresh tempora
 writes the cache (``compile_cold_s``, also reported as ``compile_s``); then JAX's in-memory
 caches are cleared and the next call traces again and loads the executable from the cache
 (``compile_warm_s``: what the first step costs in a second run of a command).
+
+``--malloc`` runs the benchmark again in two child processes, without and then with glibc's
+malloc tuning (``jaxstruct.machine.keep_large_blocks``, which cannot be undone in a process).
 """
 
 from __future__ import annotations
@@ -44,6 +47,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--backward", action="store_true",
                         help="also time the step with model.box_points_backward=matmul against autodiff's, "
                              "interleaved on one state (the ratio, and how far their updates differ)")
+    parser.add_argument("--malloc", action="store_true",
+                        help="also time the step with and without glibc's malloc tuning (jaxstruct.machine), "
+                             "in two child processes one after the other, and print the ratio")
     parser.add_argument("--steps", type=int, default=10, help="timed steps after compilation (default 10)")
     parser.add_argument("--batch-size", type=int, default=32, help="shapes per step (default 32)")
     parser.add_argument("--feature-size", type=int, default=256, help="feature and hidden size (default 256)")
@@ -165,6 +171,45 @@ def compare_backwards(train_step, config, optimizer, state, batch, rounds: int) 
     return {"step_s": times, "speedup": times["autodiff"] / times["matmul"], "matmul_compile_s": matmul_compile_s,
             "rounds": rounds,
             "update_difference": float(np.max(np.abs(flat["matmul"] - flat["autodiff"])) / max(update, 1e-30))}
+
+
+def compare_malloc(bench_args: list[str]) -> dict:
+    """The benchmark run as ``jaxstruct bench train --json BENCH_ARGS`` in a child process without
+    glibc's malloc tuning (``JAXSTRUCT_NO_MALLOC_TUNING=1``) and then in one with it (the tuning
+    acts on a whole process and cannot be undone, so one process cannot time both):
+    ``{"runs": {"without"|"with": {"step_s", "malloc_keeps_large_blocks", "minor_faults",
+    "system_s"}}, "speedup"}``, the faults and kernel seconds of each whole child (compiles
+    included), ``speedup`` the step time without over with."""
+    import resource
+    import subprocess
+    import sys
+
+    from jaxstruct.machine import ENV_NO_MALLOC_TUNING
+
+    child = "import sys; from jaxstruct.cli import main; sys.exit(main(sys.argv[1:]))"
+    runs = {}
+    for name, off in (("without", True), ("with", False)):
+        env = {k: v for k, v in os.environ.items() if k != ENV_NO_MALLOC_TUNING}
+        if off:
+            env[ENV_NO_MALLOC_TUNING] = "1"
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        proc = subprocess.run([sys.executable, "-c", child, "bench", "train", "--json", *bench_args],
+                              env=env, capture_output=True, text=True)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if proc.returncode != 0:
+            raise RuntimeError(f"bench train {name} the malloc tuning exited {proc.returncode}: "
+                               f"{proc.stderr.strip().splitlines()[-1:]}")
+        result = json.loads(proc.stdout.strip().splitlines()[-1])
+        runs[name] = {"step_s": result["step_s"],
+                      "malloc_keeps_large_blocks": result["machine"]["malloc_keeps_large_blocks"],
+                      "minor_faults": after.ru_minflt - before.ru_minflt, "system_s": after.ru_stime - before.ru_stime}
+    return {"runs": runs, "speedup": runs["without"]["step_s"] / runs["with"]["step_s"]}
+
+
+def _bench_args(args) -> list[str]:
+    """The plain step's benchmark arguments of ``args``, for a child process."""
+    return [f"--steps={args.steps}", f"--batch-size={args.batch_size}", f"--feature-size={args.feature_size}",
+            f"--distinct={args.distinct}", f"--seed={args.seed}"]
 
 
 def _first_call(step, state, batch):
@@ -340,6 +385,8 @@ def run(args) -> int:
             _print_physics(result)
         return 0
     result = measure(args.batch_size, args.feature_size, args.steps, args.distinct, args.seed, args.backward)
+    if args.malloc:
+        result["malloc"] = compare_malloc(_bench_args(args))
     if args.json:
         print(json.dumps(result))
         return 0
@@ -360,4 +407,10 @@ def run(args) -> int:
               f"{b['step_s']['matmul'] * 1e3:.0f} ms with matmul's: {b['speedup']:.2f}x (medians of {b['rounds']} "
               f"interleaved calls); updates {b['update_difference']:.1e} apart (of the largest); "
               f"matmul compile {b['matmul_compile_s']:.1f} s")
+    if args.malloc:
+        m = result["malloc"]["runs"]
+        print(f"  malloc       {m['without']['step_s'] * 1e3:.0f} ms a step without glibc's malloc tuning, "
+              f"{m['with']['step_s'] * 1e3:.0f} ms with it: {result['malloc']['speedup']:.2f}x (one child process "
+              f"each, in turn); minor page faults {m['without']['minor_faults']:,} / {m['with']['minor_faults']:,}, "
+              f"kernel time {m['without']['system_s']:.1f} / {m['with']['system_s']:.1f} s (whole processes)")
     return 0
