@@ -11,7 +11,9 @@ chairs' train step) with ``posix_memalign`` from a worker thread. glibc serves a
 with a fresh ``mmap`` and unmaps it when it is freed, so every step faults its whole buffer in
 again, page by page: on 2 cores that was a third of a training's CPU time, in the kernel.
 :func:`keep_large_blocks` (called when ``jaxstruct`` is imported) has glibc keep such blocks for
-the next step instead; the numbers computed are the same to the bit.
+the next step instead; the numbers computed are the same to the bit. The trainings measured gain
+1.3-1.85x; ``jaxstruct bench train``'s step, repeated on one batch, loses 1.14-1.22x to the one
+arena (README, "Commands": figures, and ``bench train --malloc`` to measure both).
 """
 
 from __future__ import annotations
