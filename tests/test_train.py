@@ -10,6 +10,7 @@ import signal
 
 import numpy as np
 import pytest
+import yaml
 from scipy.spatial import cKDTree
 
 from jaxstruct.eval import metrics as M
@@ -217,6 +218,34 @@ def test_saved_config_round_trips(tmp_path):
     save_config(config, tmp_path / "config.yaml")
     assert load_config(tmp_path / "config.yaml") == config
     assert config_to_dict(load_config(tmp_path / "config.yaml")) == config_to_dict(config)
+
+
+
+def _without_key(path, section: str, key: str) -> None:
+    """Rewrite a saved config file as one written before ``section.key`` existed."""
+    with open(path) as f:
+        data = yaml.safe_load(f)
+    del data[section][key]
+    with open(path, "w") as f:
+        yaml.safe_dump(data, f)
+
+
+def test_unset_training_keys_are_the_training_keys_a_saved_file_lacks(tmp_path):
+    from jaxstruct.train.config import save_config, unset_training_keys
+
+    path = tmp_path / "config.yaml"
+    save_config(load_config(os.path.join(CONFIGS, "smoke.yaml")), path)
+    assert unset_training_keys(path) == []
+    _without_key(path, "model", "box_points_backward")
+    _without_key(path, "train", "epochs")         # resumable: may differ anyway
+    _without_key(path, "sample", "prior")         # how a model is sampled, not trained
+    _without_key(path, "physics", "w_moi")        # physics is off in this config
+    _without_key(path, "data", "bucket_sizes")
+    assert unset_training_keys(path) == ["data.bucket_sizes", "model.box_points_backward"]
+    # a shipped config sets few keys; one that extends another inherits its keys as set
+    physics = unset_training_keys(os.path.join(CONFIGS, "quick_chair_physics.yaml"))
+    assert "physics.w_moi" not in physics and "model.box_points_backward" not in physics
+    assert "model.feature_size" not in physics and "physics.exact" in physics and "sample.prior" not in physics
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -670,6 +699,36 @@ def test_run_directory_mistakes(reference_run, tiny_config):
     changed = replace(tiny_config, train=replace(tiny_config.train, lr=0.5))
     with pytest.raises(TrainError, match="differs .* in train.lr"):
         train(changed, run_dir, resume=True)
+
+
+def test_resuming_a_config_that_predates_a_key_warns_and_lets_the_key_be_chosen(reference_run, tiny_config,
+                                                                                 tmp_path, capsys):
+    """A run saved before ``model.box_points_backward`` existed: ``--resume`` says that its steps
+    take the key's default, and an override may set the key (the file records no value to keep);
+    a key the file does set still may not change."""
+    import shutil
+    from dataclasses import replace
+
+    from jaxstruct.train.loop import TrainError, _check_run_dir
+
+    run_dir = str(tmp_path / "old")
+    shutil.copytree(reference_run[0], run_dir)
+    saved = os.path.join(run_dir, "config.yaml")
+    _without_key(saved, "model", "box_points_backward")
+    matmul = replace(tiny_config, model=replace(tiny_config.model, box_points_backward="matmul"))
+    assert _check_run_dir(matmul, run_dir, resume=True) == ckpt.latest_checkpoint(run_dir)
+    with pytest.raises(TrainError, match="differs .* in train.lr"):
+        _check_run_dir(replace(matmul, train=replace(tiny_config.train, lr=0.5)), run_dir, resume=True)
+    capsys.readouterr()
+    assert _cli(["train", "--out", run_dir, "--resume", "--no-progress"]) == 0
+    warning = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert warning == [f"jaxstruct train: warning: {saved} does not set model.box_points_backward (written before "
+                       "it existed): the resumed steps use the default; pass model.box_points_backward=VALUE to choose"]
+    assert load_config(saved).model.box_points_backward == "autodiff"   # rewritten whole: warned once
+    _without_key(saved, "model", "box_points_backward")
+    assert _cli(["train", "--out", run_dir, "--resume", "--no-progress", "model.box_points_backward=autodiff"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    assert _leaves_equal(_final_state(run_dir), _final_state(reference_run[0]))
 
 
 def test_parameter_average_follows_its_recurrence_leaves_training_alone_and_is_what_sampling_uses(

@@ -55,6 +55,24 @@ def load_run_config(config_path: str | None, overrides: list[str], no_progress: 
         raise UsageError(str(e)) from None
 
 
+def warn_of_unset_keys(saved_config: str, overrides: list[str]) -> None:
+    """One stderr line when the run's saved config predates keys that change training (and no
+    override sets them): its resumed steps take those keys' defaults, which may not be what the
+    run was trained with."""
+    from jaxstruct.train.config import ConfigError, unset_training_keys
+
+    try:
+        unset = unset_training_keys(saved_config)
+    except ConfigError:
+        return  # load_run_config has read it already; nothing is unset in a file that loads
+    overridden = {text.partition("=")[0].strip() for text in overrides}
+    unset = [k for k in unset if k not in overridden]
+    if unset:
+        print(f"jaxstruct train: warning: {saved_config} does not set {', '.join(unset)} (written before "
+              f"{'they' if len(unset) > 1 else 'it'} existed): the resumed steps use the default"
+              f"{'s' if len(unset) > 1 else ''}; pass {unset[0]}=VALUE to choose", file=sys.stderr)
+
+
 def run_training(config, run_dir: str, resume: bool = False) -> dict:
     """``train`` with its user mistakes (``TrainError``) as a ``UsageError``."""
     from jaxstruct.cli import UsageError
@@ -75,6 +93,8 @@ def run(args) -> int:
         raise UsageError("--resume needs --out RUN_DIR")
     config = load_run_config(config_path, args.overrides, args.no_progress)
     run_dir = args.out or os.path.join("runs", name)
+    if args.resume and name is None:
+        warn_of_unset_keys(config_path, args.overrides)
 
     from jaxstruct.train.loop import TrainingInterrupted
 

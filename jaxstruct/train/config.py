@@ -417,6 +417,23 @@ def training_differences(a: RunConfig, b: RunConfig) -> list[str]:
             and not (physics_off and k.startswith("physics."))]
 
 
+def unset_training_keys(path: str | os.PathLike) -> list[str]:
+    """The keys that change what a run trains (as in ``training_differences``) which the config
+    file at ``path`` (with what it ``extends``) does not set: a run's saved config written
+    before a key existed, whose resumed run would silently take the key's default."""
+    source = os.fspath(path)
+    written = _read_with_base(source, ()) or {}
+    config = config_from_dict(written, source)
+    physics_off = not config.physics.enabled
+    unset = []
+    for section, body in config_to_dict(config).items():
+        given = written.get(section) if isinstance(written, dict) else None
+        given = given if isinstance(given, dict) else {}
+        unset += [f"{section}.{k}" for k in body if k not in given]
+    return [k for k in unset if k not in RESUMABLE_KEYS and not k.startswith("sample.")
+            and not (physics_off and k.startswith("physics."))]
+
+
 def validate_config(config: RunConfig, source: str) -> None:
     """Range checks beyond types; raises ``ConfigError``."""
     from jaxstruct.model.config import BOX_POINTS_BACKWARDS, INIT_SCHEMES

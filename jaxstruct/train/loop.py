@@ -38,7 +38,7 @@ from jaxstruct.train import checkpoint as ckpt
 from jaxstruct.train import input_pipeline as pipeline
 from jaxstruct.train.input_pipeline import Prepared, assemble_batch, base_spec, encode_split
 from jaxstruct.train import sharding
-from jaxstruct.train.config import (RunConfig, config_to_dict, training_differences,
+from jaxstruct.train.config import (RunConfig, config_to_dict, training_differences, unset_training_keys,
                                     load_config, save_config)
 
 CONFIG_FILE = "config.yaml"
@@ -382,7 +382,9 @@ def _check_run_dir(config: RunConfig, run_dir: str, resume: bool) -> str | None:
             previous = load_config(saved_config)
         except ValueError as e:
             raise TrainError(str(e)) from None
-        changed = training_differences(previous, config)
+        # a key the saved file does not set (it predates the key) records nothing to keep
+        unset = set(unset_training_keys(saved_config))
+        changed = [k for k in training_differences(previous, config) if k not in unset]
         if changed:
             raise TrainError(f"{run_dir}: the config differs from the run's {CONFIG_FILE} in "
                              f"{', '.join(changed)} (resume with the saved config)")
