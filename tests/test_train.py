@@ -68,8 +68,36 @@ def test_learning_rate_schedules_step_is_structurenets_and_cosine_ends_at_its_fr
                                rtol=1e-6)
     with pytest.raises(ConfigError, match="train.lr_schedule"):
         load_config(None, ["train.lr_schedule=linear"])
+    with pytest.raises(ConfigError, match="train.lr_cooldown_steps"):
+        load_config(None, ["train.lr_cooldown_steps=-1"])
     with pytest.raises(ConfigError, match="sample.prior"):
         load_config(None, ["sample.prior=uniform"])
+
+
+def test_a_final_decay_takes_the_staircase_linearly_to_zero_and_ties_the_schedule_to_the_run_length():
+    """``train.lr_cooldown_steps``: the staircase as it is up to the last N steps of the run,
+    then a straight line from its rate there to 0 at the run's last step (2e-3, decay 0.9 every
+    500: 2e-3 * 0.9^5 = 1.18098e-3 at step 2500 of 3200)."""
+    from jaxstruct.train.config import training_differences
+    from jaxstruct.train.loop import schedule_settings
+    from jaxstruct.train.step import learning_rate_schedule
+
+    config = load_config(None, ["train.lr=2e-3", "train.lr_cooldown_steps=700"])
+    lr = learning_rate_schedule(*schedule_settings(config, 3200))
+    stair = learning_rate_schedule(*schedule_settings(load_config(None, ["train.lr=2e-3"]), 3200))
+    steps = [0, 1900, 2499, 2500, 2850, 3199, 3200]
+    np.testing.assert_allclose([lr(s) for s in steps],
+                               [2e-3, 2e-3 * 0.9 ** 3, 2e-3 * 0.9 ** 4, 1.18098e-3, 1.18098e-3 / 2, 1.18098e-3 / 700, 0.0],
+                               rtol=1e-5, atol=1e-12)
+    assert [float(lr(s)) for s in steps[:3]] == [float(stair(s)) for s in steps[:3]]
+    # a cooldown longer than the run: one straight line from train.lr
+    whole = learning_rate_schedule(*schedule_settings(config, 500))
+    np.testing.assert_allclose([whole(0), whole(250), whole(500)], [2e-3, 1e-3, 0.0], rtol=1e-6, atol=1e-12)
+    # the run's length now changes what it trains: train.epochs may no longer change on resume ...
+    longer = load_config(None, ["train.lr=2e-3", "train.lr_cooldown_steps=700", "train.epochs=60"])
+    assert training_differences(config, longer) == ["train.epochs"]
+    # ... but a staircase run may be continued with a final decay of its new length
+    assert training_differences(load_config(None, ["train.lr=2e-3"]), longer) == ["train.lr_cooldown_steps"]
 
 
 def test_partnet_and_smoke_configs_load():

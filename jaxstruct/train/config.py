@@ -60,6 +60,9 @@ class TrainConfig:
     lr_decay_every: int = 500          # ... every this many optimizer steps (StepLR)
     lr_schedule: str = "step"          # step: StructureNet's StepLR; cosine: lr -> lr * lr_final_fraction over the run
     lr_final_fraction: float = 0.01    # cosine: the last step's learning rate over train.lr
+    # > 0: the run's last this many steps take the schedule's learning rate linearly down to 0
+    # (README, "The quick chairs": a final decay); 0: StructureNet's schedule as it is
+    lr_cooldown_steps: int = 0
     weight_decay: float = 0.0          # StructureNet defines 1e-5 but never passes it to Adam
     kl_warmup_steps: int = 0           # KL weight ramps 0 -> 1 over this many steps (0: StructureNet)
     # > 0: ... or over this share of the run's planned steps where that is fewer, so that a
@@ -408,12 +411,21 @@ def config_differences(a: RunConfig, b: RunConfig) -> list[str]:
     return [f"{s}.{k}" for s in SECTIONS for k in da[s] if da[s][k] != db[s].get(k)]
 
 
+def schedule_follows_run_length(train: "TrainConfig") -> bool:
+    """Whether the learning rate at a step depends on how many steps the run makes (a cosine, a
+    final decay), so that ``train.epochs`` and ``train.max_steps`` change what it trains."""
+    return train.lr_schedule == "cosine" or train.lr_cooldown_steps > 0
+
+
 def training_differences(a: RunConfig, b: RunConfig) -> list[str]:
-    """The keys of ``config_differences`` that change what a run trains: not the
-    ``RESUMABLE_KEYS``, not ``sample.*`` (how a trained model is sampled), and not ``physics.*``
-    where physics is off in both."""
+    """The keys of ``config_differences`` between a saved run's config ``a`` and a new one ``b``
+    that change what the run trains: not the ``RESUMABLE_KEYS`` (but the run's length where
+    ``a``'s schedule follows it: its steps so far were taken on that length), not ``sample.*``
+    (how a trained model is sampled), and not ``physics.*`` where physics is off in both."""
     physics_off = not a.physics.enabled and not b.physics.enabled
-    return [k for k in config_differences(a, b) if k not in RESUMABLE_KEYS and not k.startswith("sample.")
+    length_matters = schedule_follows_run_length(a.train)
+    resumable = RESUMABLE_KEYS - ({"train.epochs", "train.max_steps"} if length_matters else set())
+    return [k for k in config_differences(a, b) if k not in resumable and not k.startswith("sample.")
             and not (physics_off and k.startswith("physics."))]
 
 
@@ -456,6 +468,7 @@ def validate_config(config: RunConfig, source: str) -> None:
         (train.lr_decay_every >= 1, "train.lr_decay_every", "must be at least 1"),
         (train.lr_schedule in LR_SCHEDULES, "train.lr_schedule", f"must be one of {', '.join(LR_SCHEDULES)}"),
         (0 <= train.lr_final_fraction <= 1, "train.lr_final_fraction", "must be in [0, 1]"),
+        (train.lr_cooldown_steps >= 0, "train.lr_cooldown_steps", "must be at least 0"),
         (config.sample.prior in LATENT_PRIORS, "sample.prior", f"must be one of {', '.join(LATENT_PRIORS)}"),
         (train.weight_decay >= 0, "train.weight_decay", "must be non-negative"),
         (train.kl_warmup_steps >= 0, "train.kl_warmup_steps", "must be non-negative"),

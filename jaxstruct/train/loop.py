@@ -38,7 +38,8 @@ from jaxstruct.train import checkpoint as ckpt
 from jaxstruct.train import input_pipeline as pipeline
 from jaxstruct.train.input_pipeline import Prepared, assemble_batch, base_spec, encode_split
 from jaxstruct.train import sharding
-from jaxstruct.train.config import (RunConfig, config_to_dict, training_differences, unset_training_keys,
+from jaxstruct.train.config import (RunConfig, config_to_dict, schedule_follows_run_length, training_differences,
+                                    unset_training_keys,
                                     load_config, save_config)
 
 CONFIG_FILE = "config.yaml"
@@ -74,8 +75,8 @@ def schedule_settings(config: RunConfig, total_steps: int) -> tuple:
     """The arguments of ``step.learning_rate_schedule`` for a run of ``total_steps`` updates."""
     t = config.train
     # StepLR does not depend on the run's length: runs of any length share one compiled step
-    total = int(total_steps) if t.lr_schedule == "cosine" else 0
-    return (t.lr, t.lr_decay_every, t.lr_decay_by, t.lr_schedule, total, t.lr_final_fraction)
+    total = int(total_steps) if schedule_follows_run_length(t) else 0
+    return (t.lr, t.lr_decay_every, t.lr_decay_by, t.lr_schedule, total, t.lr_final_fraction, t.lr_cooldown_steps)
 
 
 def kl_warmup_length(config: RunConfig, total_steps: int) -> int:

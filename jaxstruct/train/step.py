@@ -36,15 +36,23 @@ LR_SCHEDULES = ("step", "cosine")
 
 def learning_rate_schedule(lr: float = 1e-3, decay_every: int = 500, decay_rate: float = 0.9,
                            kind: str = "step", total_steps: int = 0,
-                           final_fraction: float = 0.01) -> optax.Schedule:
+                           final_fraction: float = 0.01, cooldown_steps: int = 0) -> optax.Schedule:
     """The learning rate at each optimizer step. ``"step"``: StructureNet's staircase StepLR,
     ``lr * decay_rate ** (step // decay_every)``; ``"cosine"``: a cosine from ``lr`` down to
-    ``lr * final_fraction`` at ``total_steps`` (a short run that ends converged), flat after."""
+    ``lr * final_fraction`` at ``total_steps`` (a short run that ends converged), flat after.
+    ``cooldown_steps`` > 0: the last that many of ``total_steps`` fall linearly from the
+    schedule's rate at their start to 0 at ``total_steps`` (the whole run when it is shorter)."""
     if kind == "cosine":
-        return optax.cosine_decay_schedule(lr, decay_steps=max(int(total_steps), 1), alpha=final_fraction)
-    if kind != "step":
+        base = optax.cosine_decay_schedule(lr, decay_steps=max(int(total_steps), 1), alpha=final_fraction)
+    elif kind == "step":
+        base = optax.exponential_decay(lr, transition_steps=decay_every, decay_rate=decay_rate, staircase=True)
+    else:
         raise ValueError(f"learning-rate schedule must be one of {', '.join(LR_SCHEDULES)} (got {kind!r})")
-    return optax.exponential_decay(lr, transition_steps=decay_every, decay_rate=decay_rate, staircase=True)
+    if cooldown_steps <= 0:
+        return base
+    start = max(int(total_steps) - int(cooldown_steps), 0)
+    cooldown = optax.linear_schedule(float(base(start)), 0.0, max(int(total_steps) - start, 1))
+    return optax.join_schedules([base, cooldown], [start])
 
 
 def make_optimizer(lr: float = 1e-3, decay_every: int = 500, decay_rate: float = 0.9,
