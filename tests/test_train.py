@@ -248,7 +248,6 @@ def test_saved_config_round_trips(tmp_path):
     assert config_to_dict(load_config(tmp_path / "config.yaml")) == config_to_dict(config)
 
 
-
 def _without_key(path, section: str, key: str) -> None:
     """Rewrite a saved config file as one written before ``section.key`` existed."""
     with open(path) as f:

@@ -58,15 +58,11 @@ def load_run_config(config_path: str | None, overrides: list[str], no_progress: 
 def warn_of_unset_keys(saved_config: str, overrides: list[str]) -> None:
     """One stderr line when the run's saved config predates keys that change training (and no
     override sets them): its resumed steps take those keys' defaults, which may not be what the
-    run was trained with."""
-    from jaxstruct.train.config import ConfigError, unset_training_keys
+    run was trained with. Called after ``load_run_config`` has read the file and the overrides."""
+    from jaxstruct.train.config import parse_override, unset_training_keys
 
-    try:
-        unset = unset_training_keys(saved_config)
-    except ConfigError:
-        return  # load_run_config has read it already; nothing is unset in a file that loads
-    overridden = {text.partition("=")[0].strip() for text in overrides}
-    unset = [k for k in unset if k not in overridden]
+    overridden = {parse_override(text)[0] for text in overrides}
+    unset = [k for k in unset_training_keys(saved_config) if k not in overridden]
     if unset:
         print(f"jaxstruct train: warning: {saved_config} does not set {', '.join(unset)} (written before "
               f"{'they' if len(unset) > 1 else 'it'} existed): the resumed steps use the default"

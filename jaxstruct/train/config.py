@@ -422,10 +422,15 @@ def training_differences(a: RunConfig, b: RunConfig) -> list[str]:
     that change what the run trains: not the ``RESUMABLE_KEYS`` (but the run's length where
     ``a``'s schedule follows it: its steps so far were taken on that length), not ``sample.*``
     (how a trained model is sampled), and not ``physics.*`` where physics is off in both."""
-    physics_off = not a.physics.enabled and not b.physics.enabled
     length_matters = schedule_follows_run_length(a.train)
     resumable = RESUMABLE_KEYS - ({"train.epochs", "train.max_steps"} if length_matters else set())
-    return [k for k in config_differences(a, b) if k not in resumable and not k.startswith("sample.")
+    return _training_keys(config_differences(a, b), not a.physics.enabled and not b.physics.enabled, resumable)
+
+
+def _training_keys(keys: list[str], physics_off: bool, resumable: frozenset = RESUMABLE_KEYS) -> list[str]:
+    """Those of the dotted ``keys`` that change what a run trains: not ``resumable``, not
+    ``sample.*`` (how a trained model is sampled), not ``physics.*`` when physics is off."""
+    return [k for k in keys if k not in resumable and not k.startswith("sample.")
             and not (physics_off and k.startswith("physics."))]
 
 
@@ -435,15 +440,10 @@ def unset_training_keys(path: str | os.PathLike) -> list[str]:
     before a key existed, whose resumed run would silently take the key's default."""
     source = os.fspath(path)
     written = _read_with_base(source, ()) or {}
-    config = config_from_dict(written, source)
-    physics_off = not config.physics.enabled
-    unset = []
-    for section, body in config_to_dict(config).items():
-        given = written.get(section) if isinstance(written, dict) else None
-        given = given if isinstance(given, dict) else {}
-        unset += [f"{section}.{k}" for k in body if k not in given]
-    return [k for k in unset if k not in RESUMABLE_KEYS and not k.startswith("sample.")
-            and not (physics_off and k.startswith("physics."))]
+    config = config_from_dict(written, source)  # raises unless written is a mapping of sections
+    unset = [f"{section}.{k}" for section, body in config_to_dict(config).items()
+             for k in body if k not in (written.get(section) or {})]
+    return _training_keys(unset, not config.physics.enabled)
 
 
 def validate_config(config: RunConfig, source: str) -> None:

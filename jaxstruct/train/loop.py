@@ -38,9 +38,8 @@ from jaxstruct.train import checkpoint as ckpt
 from jaxstruct.train import input_pipeline as pipeline
 from jaxstruct.train.input_pipeline import Prepared, assemble_batch, base_spec, encode_split
 from jaxstruct.train import sharding
-from jaxstruct.train.config import (RunConfig, config_to_dict, schedule_follows_run_length, training_differences,
-                                    unset_training_keys,
-                                    load_config, save_config)
+from jaxstruct.train.config import (RunConfig, config_to_dict, load_config, save_config, schedule_follows_run_length,
+                                    training_differences, unset_training_keys)
 
 CONFIG_FILE = "config.yaml"
 METRICS_FILE = "metrics.csv"
